@@ -473,7 +473,10 @@ def plant_feet(targets: Targets, human: HumanMotion, config: RetargetConfig, res
     robot counterpart `pivot_forward_m` ahead of the ankle; the pivot's floor position follows the scaled
     human foot through a dead band of `slide_tol_m` (no sliding below it), and the ankle target is placed so
     that the foot turns about the pivot, as a human foot turns on its heel or ball. Around a contact the
-    target blends (smoothstep) over `blend_frames`, so the foot neither jumps onto nor off its planted pose.
+    planted pose's correction of the scaled target (a shift and a turn, taken at the contact's first or last
+    frame) fades in and out (smoothstep) over `blend_frames`. Fading the correction rather than blending
+    towards a still planted pose keeps the foot's own motion: a foot lifting off rises with the human's at
+    once, where a blend towards the floor would hold it down and then snap it up (the jerk of a whole leg).
     """
     c = config.contact
     contacts = targets.contact
@@ -486,10 +489,9 @@ def plant_feet(targets: Targets, human: HumanMotion, config: RetargetConfig, res
         k = targets.bodies.index(body)
         joints = [human.index(j) for j in c.joints[side]]
         weight = np.zeros(T)
-        plant_pos = pos[:, k].copy()
-        plant_quat = quat[:, k].copy()
+        shift = np.zeros((T, 3))  # planted minus scaled position, m
+        turn = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))  # world rotation from scaled to planted orientation
         for a, b in _runs(contacts[:, side]):
-            lo, hi = max(a - n, 0), min(b + n, T)
             xy = human.joint_pos_w[a:b][:, joints, :2]
             travel = np.linalg.norm(xy - xy[:1], axis=-1).max(axis=0)
             # The first joint (the ankle, whose target the foot task tracks) unless another clearly stays put.
@@ -497,30 +499,29 @@ def plant_feet(targets: Targets, human: HumanMotion, config: RetargetConfig, res
             fwd = c.pivot_forward_m[j]
             # On the heel or a flat foot the sole lies flat; on the ball of the foot the heel is up as much as
             # the human's (its pitch is kept, its roll never: that would stand the foot on an edge).
-            flat = _flat(quat[lo:hi, k]) if j == 0 else _yaw_pitch(quat[lo:hi, k])
-            ahead = rot.quat_apply(flat, np.broadcast_to([fwd, 0.0, 0.0], (hi - lo, 3)))[:, :2]
+            flat = _flat(quat[a:b, k]) if j == 0 else _yaw_pitch(quat[a:b, k])
+            ahead = rot.quat_apply(flat, np.broadcast_to([fwd, 0.0, 0.0], (b - a, 3)))[:, :2]
             # The pivot moves exactly as the human's pivot joint does (at the root's scale), not as the scaled
             # target does: limbs and trunk scale differently, so a still human foot has a drifting target.
             # Its place is the one closest on average to the scaled target's pivot.
-            human_xy = human.joint_pos_w[lo:hi][:, joints, :2]
-            scaled_pivot = pos[lo:hi, k, :2] + targets.scale.get(body, 1.0) * (human_xy[:, j] - human_xy[:, 0])
-            follow = targets.scale["root"] * human_xy[:, j]
-            offset = (scaled_pivot - follow)[a - lo:b - lo].mean(axis=0)
-            plant_pos[lo:hi, :2] = _dead_band(follow + offset, c.slide_tol_m) - ahead
-            sole_z = rot.quat_apply(flat[:, None], np.broadcast_to(rest.sole, (hi - lo, *rest.sole.shape)))[..., 2]
-            plant_pos[lo:hi, 2] = -sole_z.min(axis=1)
-            plant_quat[lo:hi] = flat
+            scaled_pivot = pos[a:b, k, :2] + targets.scale.get(body, 1.0) * (xy[:, j] - xy[:, 0])
+            follow = targets.scale["root"] * xy[:, j]
+            offset = (scaled_pivot - follow).mean(axis=0)
+            shift[a:b, :2] = _dead_band(follow + offset, c.slide_tol_m) - ahead - pos[a:b, k, :2]
+            sole_z = rot.quat_apply(flat[:, None], np.broadcast_to(rest.sole, (b - a, *rest.sole.shape)))[..., 2]
+            shift[a:b, 2] = -sole_z.min(axis=1) - pos[a:b, k, 2]
+            turn[a:b] = rot.quat_mul(flat, rot.quat_conj(quat[a:b, k]))
             pivot[a:b, side] = fwd
             weight[a:b] = 1.0
             for i in range(1, n + 1):
                 x = 1.0 - i / (n + 1)
                 w = x * x * (3.0 - 2.0 * x)  # smoothstep: no velocity kink where the blend starts or ends
-                for t in (a - i, b - 1 + i):
-                    if 0 <= t < T:
-                        weight[t] = max(weight[t], w)
-        w = weight[:, None]
-        pos[:, k] = (1.0 - w) * pos[:, k] + w * plant_pos
-        quat[:, k] = rot.quat_slerp(quat[:, k], plant_quat, weight)
+                for t, edge in ((a - i, a), (b - 1 + i, b - 1)):
+                    if 0 <= t < T and w > weight[t]:
+                        weight[t], shift[t], turn[t] = w, shift[edge], turn[edge]
+        pos[:, k] += weight[:, None] * shift
+        identity = np.broadcast_to([1.0, 0.0, 0.0, 0.0], turn.shape)
+        quat[:, k] = rot.quat_mul(rot.quat_slerp(identity, turn, weight), quat[:, k])
         pw[:, k] = pw[:, k] + weight * (c.position_weight - pw[:, k])
         ow[:, k] = ow[:, k] + weight * (c.orientation_weight - ow[:, k])
     return targets.replace(pos=pos, quat=quat, position_weight=pw, orientation_weight=ow, pivot_m=pivot)
