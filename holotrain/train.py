@@ -8,9 +8,11 @@ A run directory holds
   checkpoints/model_NNNNNN.pt  every `save_every` iterations, kept
   learning_curve.png   episode length, tracking reward and return over iterations (end of `holo train`)
 
-Resume restores the learning state exactly: weights, normalisers, optimiser moments, learning-rate scale,
-the action-noise and environment RNG streams, the iteration and the episode statistics. The simulators'
-states are not saved: every environment starts a fresh episode after a resume (as after any reset).
+Resume continues exactly where the run stopped: the checkpoint holds the weights, normalisers, optimiser
+moments, learning-rate scale, iteration and episode statistics, and per process the action-noise RNG, the
+environments' whole state (simulations, terrains, timers, episodes, their RNG, the tracked windows) and the
+observation the next rollout starts from. A run resumed after iteration k is the same, bit for bit, as one
+that was never stopped.
 
 Data parallel: started by `torchrun --nproc_per_node P`, every process steps its own `env.num_envs`
 environments with its own seeds, the gradients are averaged across processes before each optimiser step
@@ -38,6 +40,7 @@ from holodata.errors import HoloError, atomic_write, write_text_atomic
 from holotrain import ppo
 from holotrain.config import PolicyConfig
 from holotrain.env import EnvConfig, TrackingEnv
+from holotrain.env.tracking_env import AuxTargets, Observation
 from holotrain.policy import Policy
 
 CONFIG_FILE = "config.toml"
@@ -178,6 +181,24 @@ def average_normalizers(policy: Policy) -> None:
 # ---- the run -----------------------------------------------------------------------------------------
 
 
+def _to_torch(tree):
+    """numpy arrays in a nested dict/list become tensors (exact for every dtype), so that the checkpoint
+    loads with `weights_only`; the inverse is `_to_numpy`."""
+    if isinstance(tree, dict):
+        return {k: _to_torch(v) for k, v in tree.items()}
+    if isinstance(tree, (list, tuple)):
+        return [_to_torch(v) for v in tree]
+    return torch.from_numpy(np.ascontiguousarray(tree)) if isinstance(tree, np.ndarray) else tree
+
+
+def _to_numpy(tree):
+    if isinstance(tree, dict):
+        return {k: _to_numpy(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_to_numpy(v) for v in tree]
+    return tree.numpy() if isinstance(tree, torch.Tensor) else tree
+
+
 class TrainingDiverged(HoloError):
     """A loss became NaN/Inf; the last good checkpoint is left as it was."""
 
@@ -210,6 +231,7 @@ class Trainer:
         self.optimizer = ppo.make_optimizer(self.policy, cfg.ppo)
         self.generator = torch.Generator().manual_seed(cfg.seed * 1000 + self.rank)
         self.lr_scale = 1.0
+        self.obs: Observation | None = None  # where the next rollout starts; None: reset the environments
         self.iteration = 0
         self.episodes = {"length": collections.deque(maxlen=EPISODE_WINDOW),
                          "return": collections.deque(maxlen=EPISODE_WINDOW)}
@@ -217,16 +239,20 @@ class Trainer:
 
     # -- checkpoints ------------------------------------------------------------------------------------
 
-    def _rng_state(self) -> dict:
-        return {"torch": self.generator.get_state(), "env": self.env.rng.bit_generator.state}
+    def _process_state(self) -> dict:
+        """This process's own part of the run: its noise RNG, environments and next observation."""
+        if self.obs is None:
+            self.obs = self.env.reset()
+        return _to_torch({"torch": self.generator.get_state(), "env": self.env.state_dict(),
+                          "obs": dataclasses.asdict(self.obs)})
 
     def checkpoint(self) -> dict:
         """Plain-typed state of the run (loadable with weights_only); `holotrain.policy.load_policy`
         reads its "config" and "model" entries."""
-        rng = [self._rng_state()]
+        processes = [self._process_state()]
         if self.world > 1:
-            rng = [None] * self.world
-            dist.all_gather_object(rng, self._rng_state())
+            processes = [None] * self.world
+            dist.all_gather_object(processes, self._process_state())
         return {
             "config": dataclasses.asdict(self.cfg.policy),
             "model": self.policy.state_dict(),
@@ -235,7 +261,7 @@ class Trainer:
             "iteration": self.iteration,
             "total_steps": self.total_steps,
             "episodes": {k: list(v) for k, v in self.episodes.items()},
-            "rng": rng,
+            "processes": processes,
             "train_config": self.cfg.to_dict(),
         }
 
@@ -253,7 +279,7 @@ class Trainer:
         return last
 
     def load(self, path: str | os.PathLike) -> None:
-        """Restore model, optimiser, normalisers, lr scale, RNG streams, iteration and episode statistics."""
+        """Restore everything `checkpoint` saved; the next `run` continues from the saved observation."""
         try:
             # On the CPU: RNG states must stay there; load_state_dict moves the rest to the policy's device.
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
@@ -261,10 +287,10 @@ class Trainer:
             raise HoloError(path, "no checkpoint to resume from") from None
         except Exception as e:  # torch raises many types for a file that is not a checkpoint
             raise HoloError(path, f"not a training checkpoint ({type(e).__name__})") from None
-        if "optimizer" not in ckpt or "rng" not in ckpt:
-            raise HoloError(path, "not a training checkpoint (no optimizer or RNG state)")
-        if len(ckpt["rng"]) != self.world:
-            raise HoloError(path, f"saved by {len(ckpt['rng'])} processes, resumed with {self.world}")
+        if "optimizer" not in ckpt or "processes" not in ckpt:
+            raise HoloError(path, "not a training checkpoint (no optimizer or environment state)")
+        if len(ckpt["processes"]) != self.world:
+            raise HoloError(path, f"saved by {len(ckpt['processes'])} processes, resumed with {self.world}")
         self.policy.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.lr_scale = float(ckpt["lr_scale"])
@@ -273,9 +299,11 @@ class Trainer:
         for k, v in ckpt["episodes"].items():
             self.episodes[k].clear()
             self.episodes[k].extend(v)
-        rng = ckpt["rng"][self.rank]
-        self.generator.set_state(rng["torch"])
-        self.env.rng.bit_generator.state = rng["env"]
+        own = ckpt["processes"][self.rank]
+        self.generator.set_state(own["torch"])
+        self.env.load_state_dict(_to_numpy(own["env"]))
+        obs = _to_numpy(own["obs"])
+        self.obs = Observation(obs=obs["obs"], critic_obs=obs["critic_obs"], aux=AuxTargets(**obs["aux"]))
 
     # -- the loop ---------------------------------------------------------------------------------------
 
@@ -302,14 +330,14 @@ class Trainer:
         self.write_config()
         writer = self._writer() if self.rank == 0 else None
         broadcast_module(self.policy)
-        # Environments always start fresh (also after a resume: the simulator state is not checkpointed).
-        obs = self.env.reset()
+        if self.obs is None:
+            self.obs = self.env.reset()
         metrics: dict = {}
         try:
             while self.iteration < iterations and not self._out_of_time(start, max_seconds):
                 t0 = time.perf_counter()
-                rollout, obs, stats = ppo.collect_rollout(self.policy, self.env, obs, cfg.ppo.rollout_steps,
-                                                          self.generator)
+                rollout, self.obs, stats = ppo.collect_rollout(self.policy, self.env, self.obs,
+                                                               cfg.ppo.rollout_steps, self.generator)
                 t1 = time.perf_counter()
                 rollout.advantages, rollout.returns = ppo.gae(
                     rollout.rewards * cfg.ppo.reward_scale, rollout.values, rollout.next_values,

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -80,12 +82,6 @@ def test_config_refuses_unknown_keys_and_presets(tmp_path):
         train.load_config(tmp_path / "missing.toml")
 
 
-def _state(trainer: train.Trainer) -> dict:
-    return {"model": trainer.policy.state_dict(), "optimizer": trainer.optimizer.state_dict()["state"],
-            "generator": trainer.generator.get_state(), "env_rng": trainer.env.rng.bit_generator.state,
-            "lr_scale": trainer.lr_scale, "iteration": trainer.iteration, "episodes": trainer.episodes}
-
-
 def _assert_same(a, b, where=""):
     if isinstance(a, dict):
         assert a.keys() == b.keys(), where
@@ -98,25 +94,44 @@ def _assert_same(a, b, where=""):
 
 
 @requires_shared
-def test_resume_restores_the_whole_learning_state(tmp_path, walk_source):
+def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, walk_source):
+    # Rough terrain, pushes, delays and noise stay on (the tiny config keeps the training randomisation);
+    # a 6-step episode cap makes episodes end and auto-reset across the checkpoint.
     cfg = tiny_config(tmp_path)
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, episode_steps=6))
+    straight = train.Trainer(cfg, walk_source, tmp_path / "straight")
+    straight.run(4)
+
     first = train.Trainer(cfg, walk_source, tmp_path / "run")
     first.run(2)
-    saved = _state(first)
     ckpt = tmp_path / "run" / train.LAST_CHECKPOINT
     assert (tmp_path / "run" / "checkpoints" / "model_000002.pt").is_file()
+    resumed = train.Trainer(cfg, walk_source, tmp_path / "resumed")
+    resumed.load(ckpt)
+    assert resumed.iteration == 2 and list(resumed.episodes["length"]) == list(first.episodes["length"])
+    for k, v in first.env.sim.state().__dict__.items():
+        np.testing.assert_array_equal(getattr(resumed.env.sim.state(), k), v, err_msg=k)
+    resumed.run(4)
 
-    resumed = [train.Trainer(cfg, walk_source, tmp_path / f"resumed{i}") for i in range(2)]
-    for r in resumed:
-        r.load(ckpt)
-        _assert_same(_state(r), saved)
-        r.run(3)
-    assert resumed[0].iteration == 3
-    # The continuation is a function of the checkpoint alone.
-    _assert_same(resumed[0].policy.state_dict(), resumed[1].policy.state_dict())
-    assert not torch.equal(resumed[0].policy.critic[0].weight, saved["model"]["critic.0.weight"])
-    # The checkpoint is also a policy checkpoint for export and evaluation.
+    assert resumed.iteration == straight.iteration == 4
+    _assert_same(resumed.policy.state_dict(), straight.policy.state_dict())
+    _assert_same(resumed.optimizer.state_dict()["state"], straight.optimizer.state_dict()["state"])
+    assert resumed.lr_scale == straight.lr_scale
+    assert resumed.generator.get_state().equal(straight.generator.get_state())
+    assert resumed.env.rng.bit_generator.state == straight.env.rng.bit_generator.state
+    assert list(resumed.episodes["return"]) == list(straight.episodes["return"])
+    np.testing.assert_array_equal(resumed.obs.critic_obs, straight.obs.critic_obs)
+    # The continuation changed the weights, and the checkpoint is also a policy checkpoint.
+    assert not torch.equal(resumed.policy.critic[0].weight, first.policy.critic[0].weight)
     assert load_policy(ckpt).cfg == cfg.policy
+
+    # Other motions than those the run was saved with cannot give back its windows.
+    from holodata.convert import convert_file
+    from holotrain.env import MotionListSource
+
+    dance = MotionListSource([convert_file(SHARED_DATA / "g1_csv" / "dance1_subject2.csv")])
+    with pytest.raises(HoloError, match="reference motions differ"):
+        train.Trainer(cfg, dance, tmp_path / "other").load(ckpt)
 
 
 @requires_shared

@@ -25,9 +25,12 @@ WINDOW_KEYS = ("dof_pos", "dof_vel", "root_pos_w", "root_quat_w", "body_pos_w", 
 
 
 class ReferenceSource(Protocol):
-    """Anything that samples reference windows; `holodata`'s MotionDB is one."""
+    """Anything that samples reference windows and cuts them again by (clip, start frame); `holodata`'s
+    MotionDB is one. `windows` lets a resumed run rebuild the windows its environments were tracking."""
 
     def sample_windows(self, num: int, length: int, rng: np.random.Generator) -> dict: ...
+
+    def windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict: ...
 
 
 class WeightedSource:
@@ -46,6 +49,9 @@ class WeightedSource:
     def sample_windows(self, num: int, length: int, rng: np.random.Generator) -> dict:
         return self.db.sample_windows(num, length, rng, source_weights=self.source_weights,
                                       clip_weights=self.clip_weights)
+
+    def windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict:
+        return self.db.windows(clip_index, start, length)
 
 
 class MotionListSource:
@@ -85,7 +91,9 @@ class MotionListSource:
     def num_clips(self) -> int:
         return len(self._clips)
 
-    def _cut(self, clips: np.ndarray, starts: np.ndarray, length: int) -> dict:
+    def windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict:
+        """Windows of `length` frames from clip `clip_index[i]`, frame `start[i]` on (padded as above)."""
+        clips, starts = np.asarray(clip_index, dtype=np.int64), np.asarray(start, dtype=np.int64)
         frames = starts[:, None] + np.arange(length)[None, :]
         valid = np.minimum(self.lengths[clips] - starts, length)
         frames = np.minimum(frames, (starts + valid - 1)[:, None])
@@ -97,12 +105,12 @@ class MotionListSource:
         clips = rng.choice(self.num_clips, size=num, p=self.probs)
         last_start = np.maximum(self.lengths[clips] - length, 0)
         starts = (rng.random(num) * (last_start + 1)).astype(np.int64)
-        return self._cut(clips, starts, length)
+        return self.windows(clips, starts, length)
 
     def whole_clips(self, indices: Sequence[int]) -> dict:
         """Clips `indices` from frame 0 to their end, padded to the longest of them (see `valid_length`)."""
         clips = np.asarray(indices, dtype=np.int64)
-        return self._cut(clips, np.zeros(len(clips), dtype=np.int64), int(self.lengths[clips].max()))
+        return self.windows(clips, np.zeros(len(clips), dtype=np.int64), int(self.lengths[clips].max()))
 
 
 @dataclass

@@ -57,6 +57,13 @@ class RobotState:
         return RobotState(**{k: v[rows] for k, v in self.__dict__.items()})
 
 
+# The arrays `_gather` fills, which `state()` reads: saved with the physics so that a restored simulation
+# reports exactly what it did (contact forces belong to the last step's contacts, not to a fresh forward pass).
+_GATHERED = ("qpos", "qvel", "qacc", "xpos", "xquat", "cvel", "com", "cfrc", "ctrl")
+# qpos, qvel, act, warm start, controls, applied forces and time: what the next mj_step depends on.
+_INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
 class BatchedSim:
     """`num_envs` copies of `model` with their data; `bodies` are the MjModel body ids reported, in order."""
 
@@ -127,6 +134,24 @@ class BatchedSim:
             d.qvel[:] = qvel[k]
             mujoco.mj_forward(m, d)
             self._gather(i)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Each simulation's integration state (N, S) and the gathered batch arrays, as plain arrays."""
+        physics = np.empty((self.num_envs, mujoco.mj_stateSize(self.models[0], _INTEGRATION)))
+        for i, (m, d) in enumerate(zip(self.models, self.datas, strict=True)):
+            mujoco.mj_getState(m, d, physics[i], _INTEGRATION)
+        return {"physics": physics, **{k: getattr(self, f"_{k}").copy() for k in _GATHERED}}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Inverse of `state_dict` on simulations of the same model and number."""
+        physics = np.asarray(state["physics"], dtype=np.float64)
+        size = mujoco.mj_stateSize(self.models[0], _INTEGRATION)
+        if physics.shape != (self.num_envs, size):
+            raise ValueError(f"simulation state is {physics.shape}, expected {(self.num_envs, size)}")
+        for i, (m, d) in enumerate(zip(self.models, self.datas, strict=True)):
+            mujoco.mj_setState(m, d, physics[i], _INTEGRATION)
+        for k in _GATHERED:
+            getattr(self, f"_{k}")[:] = state[k]
 
     def add_root_velocity(self, ids: np.ndarray, lin_w: np.ndarray, ang_w: np.ndarray) -> None:
         """Add world-frame linear `lin_w (K,3)` and angular `ang_w (K,3)` velocity to the floating base."""

@@ -145,6 +145,7 @@ class TrackingEnv:
         self.push_in = np.zeros(n, dtype=np.int64)
         self.step_count = np.zeros(n, dtype=np.int64)
         self.episode_return = np.zeros(n)
+        self.terrain_seed = np.zeros(n, dtype=np.int64)
         self.windows: ReferenceWindows | None = None
 
     # ----------------------------------------------------------------------------------------------------
@@ -211,9 +212,9 @@ class TrackingEnv:
         qpos, qvel = dr.perturb_initial_state(rcfg, qpos, qvel, self.spec.dof_lower, self.spec.dof_upper,
                                               self.rng)
         if self._rough:
-            for i in ids:
-                set_terrain(self.sim.models[i], self.rng, self.physics.terrain_amplitude[i],
-                            w.root_pos_w[i, 0, :2])
+            # A seed per terrain, so that a saved environment state restores its terrain from one number.
+            self.terrain_seed[ids] = self.rng.integers(0, 2**63 - 1, size=k)
+            self._draw_terrains(ids)
         self.sim.set_state(ids, qpos, qvel)
         self.actions[ids] = 0.0
         self.prev_action[ids] = 0.0
@@ -221,6 +222,50 @@ class TrackingEnv:
         self.push_in[ids] = dr.sample_push_steps(rcfg, k, self.cfg.control_dt, self.rng)
         self.step_count[ids] = 0
         self.episode_return[ids] = 0.0
+
+    def _draw_terrains(self, ids: np.ndarray) -> None:
+        """The height fields of environments `ids` from their seeds, centred under their windows' start."""
+        for i in ids:
+            set_terrain(self.sim.models[i], np.random.default_rng(self.terrain_seed[i]),
+                        self.physics.terrain_amplitude[i], self.windows.root_pos_w[i, 0, :2])
+
+    # ----------------------------------------------------------------------------------------------------
+    _EPISODE_ARRAYS = ("actions", "prev_action", "delay", "push_in", "step_count", "episode_return", "terrain_seed")
+
+    def state_dict(self) -> dict:
+        """Everything the environments' future depends on, as plain arrays: simulations, terrain seeds,
+        action and push timers, episode counters, the RNG stream and which windows are tracked (clip and start
+        frame; `load_state_dict` cuts them again from the source). Call after `reset`."""
+        if self.windows is None:
+            raise RuntimeError("call reset() before state_dict()")
+        w = self.windows
+        state = {"sim": self.sim.state_dict(), "rng": self.rng.bit_generator.state,
+                 "clip_index": w.clip_index.copy(), "start": w.start.copy(), "window_length": w.dof_pos.shape[1],
+                 "window_sums": _window_sums(w), **{k: getattr(self, k).copy() for k in self._EPISODE_ARRAYS}}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from `state_dict()` of an environment built with the same source, config and seed: the
+        following steps equal those the saved environment would have taken."""
+        if len(state["step_count"]) != self.num_envs:
+            raise HoloError(None, f"environment state is for {len(state['step_count'])} environments, "
+                                  f"this run has {self.num_envs}")
+        changed = HoloError(None, "the reference motions differ from those the environment state was saved "
+                                  "with, so its windows cannot be restored")
+        try:
+            windows = self._windows(self.source.windows(state["clip_index"], state["start"],
+                                                        int(state["window_length"])))
+        except (IndexError, HoloError):
+            raise changed from None
+        if not np.array_equal(_window_sums(windows), state["window_sums"]):
+            raise changed
+        self.windows = windows
+        self.sim.load_state_dict(state["sim"])
+        for k in self._EPISODE_ARRAYS:
+            getattr(self, k)[...] = state[k]
+        if self._rough:
+            self._draw_terrains(np.arange(self.num_envs))
+        self.rng.bit_generator.state = state["rng"]
 
     # ----------------------------------------------------------------------------------------------------
     def _observe(self, state: RobotState, rows: np.ndarray) -> Observation:
@@ -294,6 +339,11 @@ class TrackingEnv:
             truncated=truncated, final_obs=final.obs, final_critic_obs=final.critic_obs, reward_terms=terms,
             failure_terms=failure_terms, episode_return=episode_return, episode_length=episode_length,
             state=state, ref=ref)
+
+
+def _window_sums(w: ReferenceWindows) -> np.ndarray:
+    """(N,) a fingerprint of each window's root and joint trajectories: equal only for the same frames."""
+    return w.root_pos_w.sum(axis=(1, 2)) + w.dof_pos.sum(axis=(1, 2))
 
 
 def _merge_rows(base: Observation, new: Observation, rows: np.ndarray) -> Observation:
