@@ -237,10 +237,23 @@ def build_sim_model(spec: RobotSpec | None = None, timestep: float = 0.005, floo
     """The simulation model: floor, 200 Hz physics, armature set, and one position actuator per joint
     with the table's PD gains (force = kp·(ctrl − q) − kd·q̇, clamped to the effort limit).
 
-    Whatever actuators the MJCF brings (menagerie's kp-500 ones) are removed first.
+    Whatever actuators the MJCF brings (menagerie's kp-500 ones) are removed first. Collision geometry only
+    (see `sim_spec`): render with `build_kinematic_model`.
+    """
+    return sim_spec(spec, timestep, floor).compile()
+
+
+def sim_spec(spec: RobotSpec | None = None, timestep: float = 0.005, floor: bool = True) -> mujoco.MjSpec:
+    """The MjSpec `build_sim_model` compiles, for variants that add to the world (terrain).
+
+    Visual-only geoms are dropped and every collision mesh is replaced by its convex hull's vertices: MuJoCo
+    collides meshes by their hulls anyway, and the full meshes (190k vertices, a face BVH) made each G1 copy
+    75 MB, which the training environments hold one of per environment; this one is 14 MB. Masses and
+    inertias come from the MJCF's inertial elements, so the dynamics are unchanged.
     """
     spec = spec or g1()
     mj = mujoco.MjSpec.from_file(str(spec.xml_path))
+    _collision_hulls_only(mj)
     mj.option.timestep = timestep
     mj.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     for act in list(mj.actuators):
@@ -259,7 +272,34 @@ def build_sim_model(spec: RobotSpec | None = None, timestep: float = 0.005, floo
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = np.array([-spec.effort_limit[j], spec.effort_limit[j]])
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
-    return mj.compile()
+    return mj
+
+
+def _collision_hulls_only(mj: mujoco.MjSpec) -> None:
+    """Delete geoms that collide with nothing and unused meshes; reduce the rest to their hull vertices."""
+    for g in [g for g in mj.geoms if g.contype == 0 and g.conaffinity == 0]:
+        mj.delete(g)
+    used = {g.meshname for g in mj.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH}
+    for mesh in [m for m in mj.meshes if m.name not in used]:
+        mj.delete(mesh)
+    if not used:
+        return
+    model = mj.compile()
+    for mesh in list(mj.meshes):
+        i = model.mesh(mesh.name).id
+        # mesh_graph: numvert, numface, vert_edgeadr[numvert], vert_globalid[numvert], ...
+        graph = model.mesh_graph[model.mesh_graphadr[i]:]
+        hull = graph[2 + graph[0]: 2 + 2 * graph[0]]
+        vert = model.mesh_vert[model.mesh_vertadr[i] + hull]
+        # Compiled vertices sit in the mesh's inertial frame; give the hull back in asset coordinates (scale
+        # applied) so that the geoms keep their placement.
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, model.mesh_quat[i])
+        name = mesh.name
+        mj.delete(mesh)
+        hull_mesh = mj.add_mesh()
+        hull_mesh.name = name
+        hull_mesh.uservert = (vert @ rot.reshape(3, 3).T + model.mesh_pos[i]).ravel().tolist()
 
 
 def _add_floor(mj: mujoco.MjSpec) -> None:

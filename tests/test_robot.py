@@ -56,6 +56,33 @@ def test_sim_model_replaces_menagerie_actuators_with_pd_gains():
     np.testing.assert_allclose(d.actuator_force, np.minimum(s.kp * 0.1, s.effort_limit), rtol=1e-9)
 
 
+def test_sim_model_keeps_the_collision_geometry_and_dynamics_at_a_fifth_of_the_memory():
+    full, sim = build_kinematic_model(g1()), build_sim_model(g1())
+    assert sim.nbuffer < full.nbuffer / 4
+    assert all(sim.geom_contype[i] or sim.geom_conaffinity[i] for i in range(sim.ngeom))
+    for b in range(full.nbody):
+        name = full.body(b).name
+        np.testing.assert_allclose(sim.body(name).mass, full.body(b).mass)
+        np.testing.assert_allclose(sim.body(name).inertia, full.body(b).inertia)
+    # Every pair of colliding geoms is as far apart in both models (the hull vertices keep their placement).
+    # The sim model's geoms are the full model's colliding ones, in the same order.
+    colliding = [i for i in range(full.ngeom) if full.geom_contype[i] or full.geom_conaffinity[i]]
+    assert sim.ngeom == len(colliding) and list(sim.geom_bodyid) == list(full.geom_bodyid[colliding])
+    pairs = [(k, j) for k in range(sim.ngeom) for j in range(k + 1, sim.ngeom)]
+    rng = np.random.default_rng(0)
+    df, ds = mujoco.MjData(full), mujoco.MjData(sim)
+    for _ in range(3):
+        q = full.qpos0.copy()
+        q[7:] = rng.uniform(full.jnt_range[1:, 0], full.jnt_range[1:, 1])
+        for m, d in ((full, df), (sim, ds)):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+        for a, b in pairs:
+            dist_full = mujoco.mj_geomDistance(full, df, colliding[a], colliding[b], 0.3, None)
+            dist_sim = mujoco.mj_geomDistance(sim, ds, a, b, 0.3, None)
+            assert dist_sim == pytest.approx(dist_full, abs=2e-4), (a, b)
+
+
 def test_models_build_from_an_mjcf_without_actuators(tmp_path):
     s = g1()
     xml = s.xml_path.read_text()

@@ -1,16 +1,11 @@
-"""The simulation model on rough ground: `build_sim_model`'s robot and PD actuators over a height field.
-
-`holodata.robot.build_sim_model` is the one source of truth for physics options, armature and the PD
-actuators; it returns a compiled model, so the terrain variant recompiles the same MJCF with a height field
-(and a plane beneath it for anything that leaves the field) and copies every actuator and option value over.
-"""
+"""The simulation model on rough ground: `build_sim_model`'s robot and PD actuators over a height field."""
 
 from __future__ import annotations
 
 import mujoco
 import numpy as np
 
-from holodata.robot import RobotSpec, build_sim_model
+from holodata.robot import RobotSpec, sim_spec
 
 HFIELD = "terrain"
 BASE_PLANE = "floor"
@@ -18,16 +13,12 @@ BASE_PLANE = "floor"
 
 def build_terrain_model(spec: RobotSpec, timestep: float, cell: float, half_extent: float,
                         max_height: float) -> mujoco.MjModel:
-    """The G1 sim model with a square height field of side 2·half_extent m on a `cell` m grid.
+    """The G1 sim model with a square height field of side 2·half_extent m on a `cell` m grid, and a plane
+    beneath it for anything that leaves the field.
 
     Heights are per environment (`set_terrain`); `max_height` (m) is the elevation range the field can hold.
     """
-    flat = build_sim_model(spec, timestep=timestep, floor=False)
-    mj = mujoco.MjSpec.from_file(str(spec.xml_path))
-    for act in list(mj.actuators):
-        mj.delete(act)
-    for key in list(mj.keys):
-        mj.delete(key)
+    mj = sim_spec(spec, timestep=timestep, floor=False)
     n = int(round(2 * half_extent / cell)) + 1
     hf = mj.add_hfield()
     hf.name = HFIELD
@@ -48,26 +39,7 @@ def build_terrain_model(spec: RobotSpec, timestep: float, cell: float, half_exte
     plane.size = np.array([0.0, 0.0, 0.05])
     plane.contype = 1
     plane.conaffinity = 1
-    for name in spec.joint_names:
-        act = mj.add_actuator()
-        act.target = name
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-    model = mj.compile()
-    _copy_dynamics(flat, model)
-    return model
-
-
-def _copy_dynamics(src: mujoco.MjModel, dst: mujoco.MjModel) -> None:
-    """Options, armature and actuators of `src` onto `dst` (same robot, actuators in the same joint order)."""
-    if not np.array_equal(src.actuator_trnid, dst.actuator_trnid) or src.nv != dst.nv:
-        raise ValueError("terrain model and sim model disagree on joints or actuators")
-    dst.opt.timestep = src.opt.timestep
-    dst.opt.integrator = src.opt.integrator
-    dst.dof_armature[:] = src.dof_armature
-    for name in ("actuator_gaintype", "actuator_biastype", "actuator_dyntype", "actuator_gainprm",
-                 "actuator_biasprm", "actuator_dynprm", "actuator_forcelimited", "actuator_forcerange",
-                 "actuator_ctrllimited", "actuator_ctrlrange", "actuator_gear"):
-        getattr(dst, name)[:] = getattr(src, name)
+    return mj.compile()
 
 
 def set_terrain(model: mujoco.MjModel, rng: np.random.Generator, amplitude: float,
