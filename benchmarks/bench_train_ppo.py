@@ -103,9 +103,15 @@ def ppo_speedup(dense: str = "compact", envs: int = 64, minibatches: int = 4, re
     def sliding_actor():
         actor(*ppo.prefix_windows(rollout, cfg.context), True)
 
+    # The critic MLP's forward and backward over the same samples: a cost both methods pay per step, which
+    # bounds the full update's ratio however cheap the actor becomes.
+    def critic():
+        for rows in torch.arange(rollout.obs.shape[0]).chunk(minibatches):
+            policy.value(rollout.critic_obs[rows]).sum().backward()
+
     times = {}
     for name, fn in (("seq", seq), ("sliding", sliding), ("seq_actor", seq_actor),
-                     ("sliding_actor", sliding_actor)):
+                     ("sliding_actor", sliding_actor), ("critic", critic)):
         fn()  # warm-up (allocator, kernels)
         times[name] = min(_timed(fn, dev) for _ in range(repeats))
     samples = envs * T
@@ -113,7 +119,8 @@ def ppo_speedup(dense: str = "compact", envs: int = 64, minibatches: int = 4, re
             "minibatches": minibatches, "device": str(dev), "seq_samples_per_s": samples / times["seq"],
             "sliding_samples_per_s": samples / times["sliding"],
             "seq_ppo_speedup": times["sliding"] / times["seq"],
-            "actor_speedup": times["sliding_actor"] / times["seq_actor"]}
+            "actor_speedup": times["sliding_actor"] / times["seq_actor"],
+            "critic_share_of_seq_update": times["critic"] / times["seq"]}
 
 
 def iteration_split(iterations: int = 3, envs: int = 32) -> dict:
@@ -162,7 +169,8 @@ def print_figures(res: dict) -> None:
     print(f"(b) PPO update, dense {res['dense_config']} Transformer, C = T = {res['context']}, {res['envs']} envs, "
           f"{res['device']}: sequence {res['seq_samples_per_s']:.0f} samples/s, sliding window "
           f"{res['sliding_samples_per_s']:.0f} samples/s, speed-up {res['seq_ppo_speedup']:.1f}x "
-          f"(the Transformer's forward and backward alone: {res['actor_speedup']:.1f}x)")
+          f"(the Transformer's forward and backward alone: {res['actor_speedup']:.1f}x; the critic MLP, which "
+          f"both pay per step, is {100 * res['critic_share_of_seq_update']:.0f}% of the sequence update)")
     if "rollout_s" in res:
         total = res["rollout_s"] + res["update_s"]
         print(f"(c) one compact iteration ({res['iteration_steps']} steps): rollout {res['rollout_s']:.2f} s "
