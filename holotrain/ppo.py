@@ -66,9 +66,12 @@ class PPOConfig:
 
     @classmethod
     def compact(cls, **overrides) -> PPOConfig:
-        """CPU preset: a few dozen environments cannot fill 24 minibatches, and a small policy takes a
-        larger step size than the 400M-parameter one."""
-        values = dict(minibatches=4, actor_lr=3e-4, critic_lr=5e-4)
+        """CPU preset: a few dozen environments cannot fill 24 minibatches, a small policy takes a larger
+        step size than the 400M-parameter one, and the learning rate is fixed: with 32 environments the
+        per-minibatch KL stayed above 2 × 0.01 even for tiny steps (most of it the MoE router switching
+        experts, measured in a one-step test), so the adaptive schedule pinned the actor lr at 3e-6 to 2e-5,
+        where 100+ iterations changed nothing."""
+        values = dict(minibatches=4, actor_lr=3e-4, critic_lr=5e-4, lr_scale_bounds=(1.0, 1.0))
         return cls(**{**values, **overrides})
 
 

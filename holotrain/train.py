@@ -39,7 +39,7 @@ import torch.distributed as dist
 from holodata.errors import HoloError, atomic_write, write_text_atomic
 from holotrain import ppo
 from holotrain.config import PolicyConfig
-from holotrain.env import EnvConfig, TrackingEnv
+from holotrain.env import EnvConfig, RewardConfig, TrackingEnv
 from holotrain.env.tracking_env import AuxTargets, Observation
 from holotrain.policy import Policy
 
@@ -51,6 +51,17 @@ TRACKING_TERMS = ("key_body_pos", "key_body_rot", "key_body_lin_vel", "key_body_
                   "root_lin_vel_ratio", "root_ang_vel_ratio", "five_point")
 # Episode statistics are averaged over this many of the most recent finished episodes (as rsl_rl does).
 EPISODE_WINDOW = 200
+
+
+def compact_env() -> EnvConfig:
+    """The compact preset's environments: 32 per process, the report's task with a larger alive bonus.
+
+    With the report's weights the penalties (action rate, joint acceleration, joint limits) cost about 17 per
+    step for the untrained std-1 policy against about 2.3 of tracking reward, so PPO learned to fall sooner
+    (measured on the walking clip); an alive bonus of 20 makes every step alive worth its penalties. The
+    report's 8,192 environments explore their way out of that; 32 on a CPU did not.
+    """
+    return EnvConfig(num_envs=32, rewards=RewardConfig(alive=20.0))
 
 
 @dataclass(frozen=True)
@@ -68,11 +79,12 @@ class TrainConfig:
     torch_threads: int = 1
     ppo: ppo.PPOConfig = field(default_factory=ppo.PPOConfig.compact)
     policy: PolicyConfig = field(default_factory=PolicyConfig.compact)
-    env: EnvConfig = field(default_factory=lambda: EnvConfig(num_envs=32))
+    env: EnvConfig = field(default_factory=compact_env)
 
     @classmethod
     def preset_named(cls, name: str) -> TrainConfig:
-        """`paper`: the report's policy and PPO; `compact`: a CPU-sized policy, 32 envs, 4 minibatches."""
+        """`paper`: the report's policy, PPO and rewards; `compact`: what learns on a CPU — a small policy,
+        32 envs, 4 minibatches, a fixed lr (`PPOConfig.compact`), alive bonus 20 (`compact_env`)."""
         if name == "paper":
             return cls(preset="paper", ppo=ppo.PPOConfig.paper(), policy=PolicyConfig.paper(),
                        env=EnvConfig(num_envs=48))

@@ -69,7 +69,11 @@ def test_config_toml_round_trip_and_partial_files(tmp_path):
     assert paper.policy == PolicyConfig.paper() and paper.ppo.minibatches == 24
     cfg = tiny_config(tmp_path, iterations=7)
     assert cfg.iterations == 7 and cfg.ppo.rollout_steps == 4 and cfg.policy.critic_hidden == (32, 32)
-    assert cfg.ppo.gamma == 0.99 and cfg.env.num_envs == 2 and cfg.env.rewards == EnvConfig().rewards
+    assert cfg.ppo.gamma == 0.99 and cfg.env.num_envs == 2
+    # The paper preset keeps the report's rewards and schedule; compact changes the alive bonus and fixes the lr.
+    assert paper.env.rewards == EnvConfig().rewards and paper.ppo.lr_scale_bounds == (0.01, 100.0)
+    assert cfg.env.rewards == dataclasses.replace(EnvConfig().rewards, alive=20.0)
+    assert cfg.ppo.lr_scale_bounds == (1.0, 1.0)
 
 
 def test_config_refuses_unknown_keys_and_presets(tmp_path):
