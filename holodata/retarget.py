@@ -85,7 +85,7 @@ class IKSettings:
     max_joint_speed: rad/s per solve · floor_margin_m, self_margin_m: clearances, m.
     """
 
-    damping: float = 0.2
+    damping: float = 1.0
     posture_weight: float = 0.02
     arm_posture_weight: float = 1.5
     max_iters: int = 2
