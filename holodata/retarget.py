@@ -597,8 +597,8 @@ class SelfCollisionLimit(mink.CollisionAvoidanceLimit):
 
     - the bound is on the step: a pair at distance d may close by at most gain·(d − d_min) per solve. mink
       bounds it by gain·(d − d_min)/dt, which at 50 fps lets a pair close 42× its gap in one solve;
-    - only pairs that may be within detection range (`candidates`) are measured, and only their rows reach the
-      QP, instead of one row per guarded pair, almost all unbounded;
+    - only pairs within detection range are measured (bounding spheres culled in one vectorised pass) and
+      only their rows reach the QP, instead of one row per guarded pair, almost all unbounded;
     - `active` (pair indices) records them, so the retargeter can re-measure just those after a step.
     """
 
@@ -609,31 +609,18 @@ class SelfCollisionLimit(mink.CollisionAvoidanceLimit):
                          collision_detection_distance=collision_detection_distance)
         pairs = np.array(self.geom_id_pairs, dtype=np.int64).reshape(-1, 2)
         self.pair_a, self.pair_b = pairs[:, 0], pairs[:, 1]
-        self._radius_sum = model.geom_rbound[self.pair_a] + model.geom_rbound[self.pair_b]
+        self._reach = (model.geom_rbound[self.pair_a] + model.geom_rbound[self.pair_b]
+                       + collision_detection_distance) ** 2
+        self.touch_reach = (model.geom_rbound[self.pair_a] + model.geom_rbound[self.pair_b]) ** 2
         self.active = np.zeros(0, dtype=np.int64)
-
-    def _sphere_to_box(self, d: mujoco.MjData, box: np.ndarray, sphere: np.ndarray) -> np.ndarray:
-        """Gap (m) between the oriented bounding box of each geom in `box` and the bounding sphere of the one
-        in `sphere`: a lower bound on their distance."""
-        m = self.model
-        local = np.einsum("kji,kj->ki", d.geom_xmat[box].reshape(-1, 3, 3), d.geom_xpos[sphere] - d.geom_xpos[box])
-        out = np.maximum(np.abs(local - m.geom_aabb[box, :3]) - m.geom_aabb[box, 3:], 0.0)
-        return np.sqrt(np.einsum("ki,ki->k", out, out)) - m.geom_rbound[sphere]
-
-    def candidates(self, d: mujoco.MjData, horizon: float) -> list[int]:
-        """Pairs (indices) that may be closer than `horizon` (m): neither their bounding spheres nor either
-        geom's oriented bounding box against the other's sphere keep them further apart. Vectorised culls; the
-        box matters for the torso, whose sphere reaches down the whole arm (CMU: 29 pairs by spheres, 12 left)."""
-        c = d.geom_xpos[self.pair_a] - d.geom_xpos[self.pair_b]
-        near = np.flatnonzero(np.einsum("ij,ij->i", c, c) < (self._radius_sum + horizon) ** 2)
-        a, b = self.pair_a[near], self.pair_b[near]
-        return near[np.maximum(self._sphere_to_box(d, a, b), self._sphere_to_box(d, b, a)) < horizon].tolist()
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
         m, d = self.model, configuration.data
+        diff = d.geom_xpos[self.pair_a] - d.geom_xpos[self.pair_b]
+        near = np.flatnonzero(np.einsum("ij,ij->i", diff, diff) <= self._reach)
         rows, bounds, active = [], [], []
         dmax, dmin = self.collision_detection_distance, self.minimum_distance_from_collisions
-        for i in self.candidates(d, dmax):
+        for i in near.tolist():
             ga, gb = int(self.pair_a[i]), int(self.pair_b[i])
             dist = mujoco.mj_geomDistance(m, d, ga, gb, dmax, self._fromto)
             if dist >= dmax:
@@ -726,12 +713,14 @@ class Retargeter:
             self.configuration.update(q)
 
     def _any_self_penetration(self) -> bool:
-        """Whether any guarded pair interpenetrates: every pair whose bounds overlap is measured."""
+        """Whether any guarded pair interpenetrates: every pair whose bounding spheres overlap is measured."""
         if self.self_limit is None:
             return False
         d, lim = self.configuration.data, self.self_limit
+        diff = d.geom_xpos[lim.pair_a] - d.geom_xpos[lim.pair_b]
+        near = np.flatnonzero(np.einsum("ij,ij->i", diff, diff) < lim.touch_reach)
         return any(mujoco.mj_geomDistance(self.model, d, int(lim.pair_a[i]), int(lim.pair_b[i]), 0.0,
-                                          self._fromto) < 0.0 for i in lim.candidates(d, 0.0))
+                                          self._fromto) < 0.0 for i in near.tolist())
 
     def _undo_penetration(self, q_frame: np.ndarray) -> None:
         """Shorten this frame's motion from `q_frame` (the previous frame, free of contact) until no guarded pair
