@@ -777,15 +777,17 @@ class Retargeter:
         angle = 2.0 * np.arccos(np.minimum(dot, 1.0))
         return float(np.sum(self._pw**2 * np.einsum("ij,ij->i", dp, dp)) + np.sum((self._ow * angle) ** 2))
 
-    def _iterate(self, dt: float, max_iters: int, settle: bool = False) -> int:
+    def _iterate(self, dt: float, max_iters: int, residual: float = 0.0, settle: bool = False) -> tuple[int, float]:
         """Solve the current frame with at most `max_iters` solves.
 
-        Stopping rule on the weighted task error: stop once it is below `stop_tol` times its value before the
-        frame's first solve (warm-started, one Gauss-Newton step usually removes ~98 % of it), once a solve
-        removes less than `stop_tol` of what is left (the rest is what the robot cannot reach), or once it is
-        below `stop_abs`. With `settle` (the first frame, from the default pose) only the last two count, with
-        the tighter `SETTLE_TOL`: what the first frame leaves unsolved, the next ones would solve as a lurch.
-        Returns the number of solves.
+        Stopping rule on the weighted task error: stop once what this frame added to the error is down to
+        `stop_tol` of it, i.e. the error is below r + stop_tol·(e₀ − r), with e₀ its value before the frame's
+        first solve and r = `residual`, the previous frame's final error (what the robot could not reach there,
+        which no solve here removes either: asking for stop_tol·e₀ spent a second solve on 38 % of the CMU
+        frames and 76 % of the female clip's for ≤ 0.3 mm); once a solve removes less than `stop_tol` of what
+        is left; or once it is below `stop_abs`. With `settle` (the first frame, from the default pose) only
+        the last two count, with the tighter `SETTLE_TOL`: what the first frame leaves unsolved, the next ones
+        would solve as a lurch. Returns the number of solves and the final error.
         """
         ik = self.config.ik
         cfg = self.configuration
@@ -823,12 +825,13 @@ class Retargeter:
                 new = self._error()
             if new > err or self._self_penetrating():
                 cfg.update(q)
-                return it
+                return it, err
             tol = SETTLE_TOL if settle else ik.stop_tol
-            if new < ik.stop_abs or (not settle and new < tol * err0) or err - new < tol * err:
-                return it
+            floor = min(residual, err0)
+            if new < ik.stop_abs or (not settle and new < floor + tol * (err0 - floor)) or err - new < tol * err:
+                return it, new
             err = new
-        return max_iters
+        return max_iters, err
 
     def solve(self, targets: Targets, fps: float, settle_iters: int = 50) -> tuple[np.ndarray, SolveStats]:
         """qpos (T, 36) for the targets; frame 0 starts from the default pose under the first pelvis target
@@ -847,11 +850,12 @@ class Retargeter:
                        | np.any(targets.orientation_weight[1:] != targets.orientation_weight[:-1], axis=1))
         start = time.perf_counter()
         wxyz_xyz = np.concatenate([targets.quat, targets.pos], axis=-1)
+        residual = 0.0
         for t in range(T):
             self._set_frame(wxyz_xyz, targets, t, bool(changed[t]))
             q_frame = self.configuration.q.copy()
-            iters[t] = (self._iterate(dt, settle_iters, settle=True) if t == 0
-                        else self._iterate(dt, self.config.ik.max_iters))
+            iters[t], residual = (self._iterate(dt, settle_iters, settle=True) if t == 0
+                                  else self._iterate(dt, self.config.ik.max_iters, residual))
             if t > 0:
                 self._undo_penetration(q_frame)
             self._lift_above_floor()
