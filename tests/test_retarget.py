@@ -113,6 +113,32 @@ def test_robot_faces_where_the_human_faces():
 
 
 @requires_shared
+def test_wrists_follow_the_hands_turn():
+    """The wrist links track the human hands' orientation, not only their position (untracked, the mean
+    error was 43°)."""
+    result = retarget(trim(quiet_import(RUN), 0.0, 2.0))
+    spec = g1()
+    names = ["left_wrist_yaw_link", "right_wrist_yaw_link"]
+    got = result.motion.with_bodies(spec).bodies.body_quat_w[:, spec.body_indices(names)]
+    want = result.targets.quat[:, [result.targets.bodies.index(n) for n in names]]
+    assert np.degrees(rot.quat_angle_between(got, want)).mean() < 20.0
+
+
+@requires_shared
+def test_no_more_jitter_than_the_gmr_style_loop():
+    """holo's key bodies move no more jerkily than GMR's two-stage IK on the same targets (the benchmark's
+    baseline), although holo also plants the feet."""
+    from benchmarks.bench_retarget import GMRStyle, prepare, quality
+
+    rt, scaled, planted = prepare(RUN)
+    holo, _ = rt.solve(planted, 50.0)
+    base = GMRStyle(rt.model, holo[0], scaled.bodies).solve(scaled)
+    checker = ContactChecker(rt.spec)
+    jerk = [quality(rt, q, scaled, planted, checker)["jerk_mean"] for q in (holo, base)]
+    assert jerk[0] <= jerk[1]
+
+
+@requires_shared
 def test_retargeting_is_deterministic():
     human = trim(quiet_import(RUN), 0.0, 1.0)
     a = retarget(human).motion
