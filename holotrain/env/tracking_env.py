@@ -239,10 +239,9 @@ class TrackingEnv:
         if self.windows is None:
             raise RuntimeError("call reset() before state_dict()")
         w = self.windows
-        state = {"sim": self.sim.state_dict(), "rng": self.rng.bit_generator.state,
-                 "clip_index": w.clip_index.copy(), "start": w.start.copy(), "window_length": w.dof_pos.shape[1],
-                 "window_sums": _window_sums(w), **{k: getattr(self, k).copy() for k in self._EPISODE_ARRAYS}}
-        return state
+        return {"sim": self.sim.state_dict(), "rng": self.rng.bit_generator.state,
+                "clip_index": w.clip_index.copy(), "start": w.start.copy(), "window_length": w.dof_pos.shape[1],
+                "window_sums": _window_sums(w), **{k: getattr(self, k).copy() for k in self._EPISODE_ARRAYS}}
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from `state_dict()` of an environment built with the same source, config and seed: the
