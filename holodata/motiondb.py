@@ -161,6 +161,11 @@ class MotionDB:
         return int(self._lengths.sum())
 
     @property
+    def clip_lengths(self) -> np.ndarray:
+        """(num_clips,) frames per clip, in clip-index order."""
+        return self._lengths.copy()
+
+    @property
     def duration_s(self) -> float:
         return float(sum(c.duration_s for c in self.clips))
 

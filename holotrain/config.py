@@ -15,7 +15,8 @@ PROPRIO_DIM = 93
 REF_DIM = 11 * 39
 # Privileged critic terms: anchor pose difference (9), heading-aligned reference root (15) and 30 exact
 # link states (15 each). The environment's ObsLayout (holotrain.env.observations) owns the layout.
-PRIV_DIM = 9 + 15 + 30 * 15
+NUM_BODIES = 30  # the G1's MJCF bodies without the world body
+PRIV_DIM = 9 + 15 + NUM_BODIES * 15
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,10 @@ class PolicyConfig:
 
     # Gaussian action head.
     head_hidden: int = 128
-    init_std: float = 1.0
+    init_std: float = 0.3  # the report: 1.0 (white noise of 0.35–0.55 rad per joint); see compact()
+    # Std of the action head's last-layer weights (bias zero); 0 keeps PyTorch's default init (the report
+    # does not say).
+    head_init_std: float = 0.01
     std_min: float = 0.01
     std_max: float = 1.2
 
@@ -97,13 +101,15 @@ class PolicyConfig:
         values = dict(
             d_model=512, n_heads=8, n_kv_heads=4, n_layers=1, context=32, token_hidden=2048,
             n_experts=1024, expert_hidden=256, top_k=2, shared_hidden=256, router_hidden=2048,
-            head_hidden=512, critic_hidden=(2048,) * 4,
+            head_hidden=512, critic_hidden=(2048,) * 4, init_std=1.0, head_init_std=0.0,
         )
         return cls(**{**values, **overrides})
 
     @classmethod
     def compact(cls, **overrides) -> PolicyConfig:
-        """A CPU-sized policy with the paper's structure (the dataclass defaults)."""
+        """A CPU-sized policy with the paper's structure (the dataclass defaults). Initial std 0.3 instead of
+        1.0 and a near-zero initial mean: with 64 environments, PPO spent its first samples shrinking the
+        noise while tracking stayed flat (measured on the walking clip)."""
         return cls(**overrides)
 
     @classmethod

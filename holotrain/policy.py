@@ -100,6 +100,12 @@ class Policy(nn.Module):
         self.blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.n_layers))
         self.norm = RMSNorm(d)
         self.head = mlp([d, cfg.head_hidden, cfg.num_actions])
+        if cfg.head_init_std > 0:
+            # cleanrl's small last layer: the untrained mean is ~0, i.e. the environment's offset (the default
+            # pose, or the reference itself with residual actions), not a random pose up to 0.85 rad away.
+            last = self.head[-1]
+            nn.init.normal_(last.weight, std=cfg.head_init_std)
+            nn.init.zeros_(last.bias)
         self.log_std = nn.Parameter(torch.full((cfg.num_actions,), math.log(cfg.init_std)))
         # Training-only parts: auxiliary heads and the critic.
         self.aux_vel = nn.Linear(d, 6)  # mean and log-std of the base linear velocity

@@ -44,6 +44,7 @@ class PPOConfig:
     gamma: float = 0.99
     lam: float = 0.95
     clip: float = 0.2  # surrogate ratio clip, and the value clip around the rollout's value
+    clip_value: bool = True  # clip the value loss (rsl_rl); off, the critic may move freely each update
     value_coef: float = 1.0
     entropy_coef: float = 5e-3
     desired_kl: float = 0.01
@@ -51,6 +52,9 @@ class PPOConfig:
     # share one scale so their ratio stays as configured; the scale stays inside lr_scale_bounds.
     lr_factor: float = 1.5
     lr_scale_bounds: tuple[float, float] = (0.01, 100.0)
+    # "minibatch": adapt after every minibatch on its own KL (rsl_rl); "epoch": after every epoch on the mean
+    # KL of its minibatches, which a few dozen environments measure with far less noise.
+    kl_every: str = "minibatch"
     actor_lr: float = 3e-5
     critic_lr: float = 5e-5
     weight_decay: float = 0.0
@@ -59,6 +63,8 @@ class PPOConfig:
     def __post_init__(self):
         if self.rollout_steps < 1 or self.epochs < 1 or self.minibatches < 1:
             raise ValueError("rollout_steps, epochs and minibatches must be at least 1")
+        if self.kl_every not in ("minibatch", "epoch"):
+            raise ValueError(f"kl_every must be minibatch or epoch, got {self.kl_every!r}")
 
     @classmethod
     def paper(cls, **overrides) -> PPOConfig:
@@ -66,12 +72,13 @@ class PPOConfig:
 
     @classmethod
     def compact(cls, **overrides) -> PPOConfig:
-        """CPU preset: a few dozen environments cannot fill 24 minibatches, a small policy takes a larger
-        step size than the 400M-parameter one, and the learning rate is fixed: with 32 environments the
-        per-minibatch KL stayed above 2 × 0.01 even for tiny steps (most of it the MoE router switching
-        experts, measured in a one-step test), so the adaptive schedule pinned the actor lr at 3e-6 to 2e-5,
-        where 100+ iterations changed nothing."""
-        values = dict(minibatches=4, actor_lr=3e-4, critic_lr=5e-4, lr_scale_bounds=(1.0, 1.0))
+        """CPU preset (each difference is measured in the README's training section): a few dozen
+        environments cannot fill 24 minibatches; a small policy takes a larger step than the 400M-parameter
+        one; the KL is adapted once per epoch on the epoch's mean, because one minibatch of 16 environments
+        measures it too noisily (the per-minibatch schedule pinned the lr at its floor); the value loss is
+        not clipped, since 0.2 per update is a small step against returns that grow to ~10."""
+        values = dict(minibatches=4, actor_lr=1e-4, critic_lr=3e-4, lr_scale_bounds=(0.05, 5.0),
+                      kl_every="epoch", clip_value=False)
         return cls(**{**values, **overrides})
 
 
@@ -240,8 +247,11 @@ def ppo_loss(policy: Policy, batch: Rollout, cfg: PPOConfig, std_old: torch.Tens
     surrogate = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
 
     value = policy.value(batch.critic_obs)
-    value_clipped = batch.values + (value - batch.values).clamp(-cfg.clip, cfg.clip)
-    value_loss = torch.max((value - batch.returns) ** 2, (value_clipped - batch.returns) ** 2).mean()
+    value_loss = (value - batch.returns) ** 2
+    if cfg.clip_value:
+        value_clipped = batch.values + (value - batch.values).clamp(-cfg.clip, cfg.clip)
+        value_loss = torch.max(value_loss, (value_clipped - batch.returns) ** 2)
+    value_loss = value_loss.mean()
 
     entropy = dist_new.entropy().sum(-1).mean()
     aux, _ = policy.aux_loss(out, batch.aux, torch.ones_like(batch.dones))
@@ -315,6 +325,7 @@ def update(policy: Policy, optimizer: torch.optim.Optimizer, rollout: Rollout, c
     sums: dict[str, float] = {}
     count = 0
     for _ in range(cfg.epochs):
+        epoch_kl = []
         for envs in torch.randperm(B, generator=generator).chunk(cfg.minibatches):
             terms = ppo_loss(policy, rollout.select(envs), cfg, std_old)
             # Ranks must agree on stopping, or the survivors would wait forever in the all-reduce.
@@ -331,10 +342,15 @@ def update(policy: Policy, optimizer: torch.optim.Optimizer, rollout: Rollout, c
             if not all(torch.isfinite(n) for n in norms):  # averaged gradients: every rank sees the same
                 raise NonFiniteLoss({"grad_norm": [float(n) for n in norms]})
             optimizer.step()
-            lr_scale = adapt_lr(optimizer, lr_scale, _all_mean(terms.kl.clone()).item(), cfg)
+            kl = _all_mean(terms.kl.clone()).item()
+            epoch_kl.append(kl)
+            if cfg.kl_every == "minibatch":
+                lr_scale = adapt_lr(optimizer, lr_scale, kl, cfg)
             for k, v in terms._asdict().items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
             count += 1
+        if cfg.kl_every == "epoch":
+            lr_scale = adapt_lr(optimizer, lr_scale, float(np.mean(epoch_kl)), cfg)
     stats = {k: v / count for k, v in sums.items()}
     stats["lr_actor"] = optimizer.param_groups[0]["lr"]
     return lr_scale, stats

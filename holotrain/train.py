@@ -38,8 +38,10 @@ import torch.distributed as dist
 
 from holodata.errors import HoloError, atomic_write, write_text_atomic
 from holotrain import ppo
-from holotrain.config import PolicyConfig
+from holotrain.config import NUM_BODIES, PolicyConfig
 from holotrain.env import EnvConfig, RewardConfig, TrackingEnv
+from holotrain.env.config import ObservationConfig, RandomizationConfig, SamplingConfig, TerminationConfig
+from holotrain.env.observations import ObsLayout
 from holotrain.env.tracking_env import AuxTargets, Observation
 from holotrain.policy import Policy
 
@@ -54,14 +56,33 @@ EPISODE_WINDOW = 200
 
 
 def compact_env() -> EnvConfig:
-    """The compact preset's environments: 32 per process, the report's task with a larger alive bonus.
+    """The compact preset's environments: what learns to track within an hour on two CPU cores.
 
-    With the report's weights the penalties (action rate, joint acceleration, joint limits) cost about 17 per
-    step for the untrained std-1 policy against about 2.3 of tracking reward, so PPO learned to fall sooner
-    (measured on the walking clip); an alive bonus of 20 makes every step alive worth its penalties. The
-    report's 8,192 environments explore their way out of that; 32 on a CPU did not.
+    Each difference from the report's environment was measured on the walking clip (README, "Training"):
+    residual actions around the reference (a = 0 is PD replay, so the policy learns corrections, not the
+    whole pose); the anchor pose difference in the actor's observation (it is terminated for drifting from
+    the reference, and judged on world-frame body positions, so it must see where the reference is); a
+    smaller alive bonus and action-rate weight (the report's penalties outweigh its tracking terms for an
+    untrained policy; a bonus of 20 made returns mostly survival); no pelvis-drift termination (the report's
+    other terms catch falls); failure-adaptive start frames; and a nominal-leaning randomisation (no terrain,
+    pushes or action delay, a fifth of the initial-state perturbations; masses, friction and gains as the
+    report), since 64 environments for an hour cannot learn what 8,192 explore their way out of.
     """
-    return EnvConfig(num_envs=32, rewards=RewardConfig(alive=20.0))
+    r = RandomizationConfig()
+    return EnvConfig(
+        num_envs=64,
+        action_offset="reference",
+        obs=ObservationConfig(anchor_in_actor=True),
+        rewards=RewardConfig(alive=1.0, action_rate=-0.05),
+        terminations=TerminationConfig(pelvis_drift=math.inf),
+        randomization=dataclasses.replace(
+            r, action_delay=(0, 0), terrain_height=(0.0, 0.0), push_lin_vel=(0.0, 0.0, 0.0),
+            push_ang_vel=(0.0, 0.0, 0.0), init_root_xy=0.2 * r.init_root_xy, init_root_z=0.2 * r.init_root_z,
+            init_roll_pitch=0.2 * r.init_roll_pitch, init_yaw=0.2 * r.init_yaw,
+            init_lin_vel_xy=0.2 * r.init_lin_vel_xy, init_lin_vel_z=0.2 * r.init_lin_vel_z,
+            init_joint_pos=0.2 * r.init_joint_pos),
+        sampling=SamplingConfig(adaptive=True),
+    )
 
 
 @dataclass(frozen=True)
@@ -81,10 +102,19 @@ class TrainConfig:
     policy: PolicyConfig = field(default_factory=PolicyConfig.compact)
     env: EnvConfig = field(default_factory=compact_env)
 
+    def __post_init__(self):
+        # The policy's input widths are not a choice: they follow the environment's observation layout.
+        layout = ObsLayout(num_dofs=self.policy.num_actions, num_bodies=NUM_BODIES, horizon=self.env.obs.horizon,
+                           anchor=self.env.obs.anchor_in_actor)
+        dims = dict(obs_dim=layout.obs_dim, ref_slice=layout.ref_slice, priv_dim=layout.priv_dim)
+        if any(getattr(self.policy, k) != v for k, v in dims.items()):
+            object.__setattr__(self, "policy", dataclasses.replace(self.policy, **dims))
+
     @classmethod
     def preset_named(cls, name: str) -> TrainConfig:
-        """`paper`: the report's policy, PPO and rewards; `compact`: what learns on a CPU — a small policy,
-        32 envs, 4 minibatches, a fixed lr (`PPOConfig.compact`), alive bonus 20 (`compact_env`)."""
+        """`paper`: the report's policy, PPO and rewards; `compact`: what learns on a CPU — a small policy
+        (`PolicyConfig.compact`), PPO for 64 environments (`PPOConfig.compact`) and the environment of
+        `compact_env`."""
         if name == "paper":
             return cls(preset="paper", ppo=ppo.PPOConfig.paper(), policy=PolicyConfig.paper(),
                        env=EnvConfig(num_envs=48))

@@ -182,11 +182,42 @@ def test_action_delay_holds_old_targets(source):
     env = TrackingEnv(source, cfg, seed=0)
     env.reset()
     env.delay[:] = 2
+    # Until the first action arrives, the targets are the reference's frame-0 joint angles (not q0).
+    first = env.windows.dof_pos[0, 0]
     acts = [np.full((1, 29), v) for v in (0.1, 0.2, 0.3)]
-    expect = [0.0, 0.0, 0.1]
+    expect = [first, first, env.default_dof_pos[0] + env.action_scale * 0.1]
     for a, e in zip(acts, expect, strict=True):
         env.step(a)
-        np.testing.assert_allclose(env.sim.datas[0].ctrl, env.default_dof_pos[0] + env.action_scale * e)
+        np.testing.assert_allclose(env.sim.datas[0].ctrl, e)
+    env.close()
+
+
+def test_reset_holds_the_reference_action(source):
+    """The first step's action-rate penalty is zero for the action that commands the reference: the previous
+    action at a reset reproduces frame 0 (before, it was 0, which made the reference action cost 67 there)."""
+    for offset in ("default", "reference"):
+        cfg = EnvConfig(num_envs=2, num_threads=1, action_offset=offset, randomization=RandomizationConfig(
+            enabled=False))
+        env = TrackingEnv(source, cfg, seed=0)
+        env.reset()
+        w = env.windows
+        if offset == "default":
+            action = (w.dof_pos[:, 0] - env.default_dof_pos) / env.action_scale
+        else:
+            action = np.zeros((2, 29))
+        out = env.step(action)
+        np.testing.assert_allclose(out.reward_terms["action_rate"], 0.0, atol=1e-9)
+        env.close()
+
+
+def test_residual_actions_command_the_next_reference_frame(source):
+    cfg = EnvConfig(num_envs=1, num_threads=1, action_offset="reference",
+                    randomization=RandomizationConfig(enabled=False))
+    env = TrackingEnv(source, cfg, seed=0)
+    env.reset()
+    a = np.full((1, 29), 0.1)
+    env.step(a)
+    np.testing.assert_allclose(env.sim.datas[0].ctrl, env.windows.dof_pos[0, 1] + env.action_scale * 0.1)
     env.close()
 
 

@@ -70,10 +70,14 @@ def test_config_toml_round_trip_and_partial_files(tmp_path):
     cfg = tiny_config(tmp_path, iterations=7)
     assert cfg.iterations == 7 and cfg.ppo.rollout_steps == 4 and cfg.policy.critic_hidden == (32, 32)
     assert cfg.ppo.gamma == 0.99 and cfg.env.num_envs == 2
-    # The paper preset keeps the report's rewards and schedule; compact changes the alive bonus and fixes the lr.
-    assert paper.env.rewards == EnvConfig().rewards and paper.ppo.lr_scale_bounds == (0.01, 100.0)
-    assert cfg.env.rewards == dataclasses.replace(EnvConfig().rewards, alive=20.0)
-    assert cfg.ppo.lr_scale_bounds == (1.0, 1.0)
+    # The paper preset keeps the report's environment and schedule; compact changes what README lists.
+    assert paper.env == EnvConfig(num_envs=48) and paper.ppo == train.ppo.PPOConfig()
+    assert paper.env.action_offset == "default" and not paper.env.sampling.adaptive
+    assert cfg.env.rewards == dataclasses.replace(EnvConfig().rewards, alive=1.0, action_rate=-0.05)
+    assert cfg.env.action_offset == "reference" and cfg.env.obs.anchor_in_actor and cfg.env.sampling.adaptive
+    assert cfg.ppo.kl_every == "epoch"
+    # The policy's input widths follow the environment's layout, with or without the actor's anchor term.
+    assert cfg.policy.obs_dim == paper.policy.obs_dim + 9 and cfg.policy.ref_slice[0] == 93 + 9
 
 
 def test_config_refuses_unknown_keys_and_presets(tmp_path):

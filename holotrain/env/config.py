@@ -31,6 +31,11 @@ class ObservationConfig:
     ref_height_noise: float = 0.1  # m
     # The critic's anchor-pose term is taken at this body (BeyondMimic's anchor on the G1).
     anchor_body: str = "torso_link"
+    # Give the actor the same anchor pose difference (9 terms, after proprioception): where the reference is
+    # relative to the robot. The report's actor has none, so it cannot see a drift it is terminated for;
+    # BeyondMimic's actor gets this term. Needs a state estimate of the root position on hardware.
+    anchor_in_actor: bool = False
+    anchor_noise: float = 0.05  # m and 6D units, U(−a, a)
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,8 @@ class RewardConfig:
         """Term name → weight, in the order the terms are reported."""
         return {name: getattr(self, name) for name in REWARD_TERMS}
 
+
+ACTION_OFFSETS = ("default", "reference")
 
 REWARD_TERMS = (
     "alive", "key_body_pos", "key_body_rot", "key_body_lin_vel", "key_body_ang_vel",
@@ -131,6 +138,25 @@ class RandomizationConfig:
 
 
 @dataclass(frozen=True)
+class SamplingConfig:
+    """Where training episodes start. `adaptive=False`: windows as the source samples them (uniform over
+    frames, or its own weights). `adaptive=True`: failure-adaptive, as BeyondMimic does over a clip's time.
+
+    Every clip's possible start frames are cut into bins of `bin_s` seconds; each failure adds to the bin of
+    the frame it happened at, in an exponential moving average (rate `ema` per control step). A start bin is
+    drawn with weight Σ_k λ^k · failures[b + k], k < `kernel_bins` (so episodes start a little before the
+    place they fail), except a `uniform_share` of starts that the source draws as it would without this.
+    """
+
+    adaptive: bool = False
+    bin_s: float = 1.0
+    ema: float = 1e-3
+    kernel_bins: int = 3
+    kernel_decay: float = 0.8
+    uniform_share: float = 0.2
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """Everything the tracking environment needs besides the robot and the reference source."""
 
@@ -143,10 +169,18 @@ class EnvConfig:
     episode_steps: int = 500
     fixed_windows: bool = False
     num_threads: int = 2  # worker threads stepping chunks of environments (1 = in the calling thread)
+    # "default": q_tar = q0 + s ⊙ a (the report). "reference": q_tar = q̂_{t+1} + s ⊙ a, a residual on the
+    # reference's next joint angles, so that a = 0 is PD replay and the policy learns only the corrections.
+    action_offset: str = "default"
     obs: ObservationConfig = field(default_factory=ObservationConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+
+    def __post_init__(self):
+        if self.action_offset not in ACTION_OFFSETS:
+            raise ValueError(f"action_offset must be one of {', '.join(ACTION_OFFSETS)}, got {self.action_offset!r}")
 
     @property
     def control_dt(self) -> float:
@@ -162,6 +196,11 @@ class EnvConfig:
         )
         return cls(**{**values, **overrides})
 
+    def interface(self) -> dict:
+        """What a policy's inputs and outputs mean in this environment; a checkpoint keeps it so that
+        evaluation builds its deployment environment to match."""
+        return {"action_offset": self.action_offset, "anchor_in_actor": self.obs.anchor_in_actor}
+
     def replace(self, **changes) -> EnvConfig:
         return dataclasses.replace(self, **changes)
 
@@ -172,7 +211,7 @@ class EnvConfig:
     def from_dict(cls, d: dict) -> EnvConfig:
         """Inverse of `to_dict` (lists from JSON/TOML become tuples); unknown keys raise TypeError."""
         subs = {"obs": ObservationConfig, "rewards": RewardConfig, "terminations": TerminationConfig,
-                "randomization": RandomizationConfig}
+                "randomization": RandomizationConfig, "sampling": SamplingConfig}
         d = dict(d)
         for key, sub in subs.items():
             if key in d:

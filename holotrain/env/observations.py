@@ -4,6 +4,7 @@ Actor observation `obs = [proprio | reference]`, each term flattened in this ord
 
 proprio (93): projected gravity (3) · root angular velocity, pelvis frame (3) rad/s · joint positions
   relative to the default pose q − q0 (29) rad · joint velocities (29) rad/s · previous action (29).
+anchor (9, only with `ObservationConfig.anchor_in_actor`): the critic's anchor pose difference (below).
 reference (11 × 39 = 429, term-major, frames t, t+1, …, t+H inside each term): reference projected gravity
   (11×3) · reference base linear velocity in the reference pelvis frame (11×3) m/s · reference base angular
   velocity, same frame (11×3) rad/s · reference joint positions (11×29) rad · reference root height (11×1) m.
@@ -32,6 +33,9 @@ from holotrain.env.reference import ReferenceFrame, ReferenceWindows
 from holotrain.env.sim import RobotState
 
 
+ANCHOR_DIM = 9
+
+
 @dataclass(frozen=True)
 class ObsLayout:
     """Widths and slices of the flat observation vectors; `terms` maps a term name to its (start, stop)."""
@@ -39,6 +43,7 @@ class ObsLayout:
     num_dofs: int
     num_bodies: int
     horizon: int
+    anchor: bool = False  # the anchor pose difference follows proprioception
 
     @property
     def num_frames(self) -> int:
@@ -48,6 +53,7 @@ class ObsLayout:
     def terms(self) -> dict[str, tuple[int, int]]:
         j, f = self.num_dofs, self.num_frames
         widths = [("gravity", 3), ("ang_vel", 3), ("joint_pos", j), ("joint_vel", j), ("prev_action", j),
+                  *([("anchor", ANCHOR_DIM)] if self.anchor else []),
                   ("ref_gravity", 3 * f), ("ref_lin_vel", 3 * f), ("ref_ang_vel", 3 * f),
                   ("ref_joint_pos", j * f), ("ref_height", f)]
         out, start = {}, 0
@@ -58,7 +64,8 @@ class ObsLayout:
 
     @property
     def proprio_dim(self) -> int:
-        return 6 + 3 * self.num_dofs
+        """Everything before the reference terms (with the anchor term when the actor has it)."""
+        return 6 + 3 * self.num_dofs + (ANCHOR_DIM if self.anchor else 0)
 
     @property
     def ref_dim(self) -> int:
@@ -74,7 +81,7 @@ class ObsLayout:
 
     @property
     def priv_dim(self) -> int:
-        return 9 + 15 + 15 * self.num_bodies
+        return ANCHOR_DIM + 15 + 15 * self.num_bodies
 
     @property
     def critic_dim(self) -> int:
@@ -86,7 +93,7 @@ class ObsLayout:
                     "joint_pos": cfg.joint_pos_noise, "joint_vel": cfg.joint_vel_noise, "prev_action": 0.0,
                     "ref_gravity": cfg.ref_gravity_noise, "ref_lin_vel": cfg.ref_lin_vel_noise,
                     "ref_ang_vel": cfg.ref_ang_vel_noise, "ref_joint_pos": cfg.ref_joint_pos_noise,
-                    "ref_height": cfg.ref_height_noise}
+                    "ref_height": cfg.ref_height_noise, "anchor": cfg.anchor_noise}
         scale = np.zeros(self.obs_dim)
         for name, (a, b) in self.terms.items():
             scale[a:b] = per_term[name]
@@ -115,12 +122,21 @@ def reference_obs(windows: ReferenceWindows, rows: np.ndarray, frames: np.ndarra
     ], axis=-1)
 
 
-def privileged_obs(state: RobotState, ref: ReferenceFrame, anchor: int) -> np.ndarray:
-    """Anchor pose difference, heading-aligned reference root, exact link states → (N, 9 + 15 + 15·B)."""
-    n = state.root_pos_w.shape[0]
+def anchor_obs(state: RobotState, ref: ReferenceFrame, anchor: int) -> np.ndarray:
+    """The reference anchor body's position in the robot anchor's frame (3) m and the rotation
+    robot-anchor⁻¹ ⊗ reference-anchor as 6D (6) → (N, 9)."""
     qa, qa_ref = state.body_quat_w[:, anchor], ref.body_quat_w[:, anchor]
     anchor_pos = to_local(qa, ref.body_pos_w[:, anchor] - state.body_pos_w[:, anchor])
-    anchor_rot = rot6d(rot.quat_mul(rot.quat_conj(qa), qa_ref))
+    return np.concatenate([anchor_pos, rot6d(rot.quat_mul(rot.quat_conj(qa), qa_ref))], axis=-1)
+
+
+def privileged_obs(state: RobotState, ref: ReferenceFrame, anchor: int,
+                   anchor_terms: np.ndarray | None = None) -> np.ndarray:
+    """Anchor pose difference, heading-aligned reference root, exact link states → (N, 9 + 15 + 15·B).
+    `anchor_terms`: `anchor_obs` already computed for the actor."""
+    n = state.root_pos_w.shape[0]
+    if anchor_terms is None:
+        anchor_terms = anchor_obs(state, ref, anchor)
     heading = rot.quat_yaw(state.root_quat_w)
     ref_root = np.concatenate([
         heading_to_local(heading, ref.body_pos_w[:, 0] - state.root_pos_w),
@@ -134,4 +150,4 @@ def privileged_obs(state: RobotState, ref: ReferenceFrame, anchor: int) -> np.nd
         heading_to_local(heading, state.body_lin_vel_w),
         heading_to_local(heading, state.body_ang_vel_w),
     ], axis=-1).reshape(n, -1)
-    return np.concatenate([anchor_pos, anchor_rot, ref_root, links], axis=-1)
+    return np.concatenate([anchor_terms, ref_root, links], axis=-1)

@@ -32,6 +32,11 @@ class ReferenceSource(Protocol):
 
     def windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict: ...
 
+    @property
+    def clip_lengths(self) -> np.ndarray:
+        """(num_clips,) frames per clip (what failure-adaptive sampling bins)."""
+        ...
+
 
 class WeightedSource:
     """A MotionDB-like database sampled with fixed weights, as a `ReferenceSource`.
@@ -53,6 +58,10 @@ class WeightedSource:
     def windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict:
         return self.db.windows(clip_index, start, length)
 
+    @property
+    def clip_lengths(self) -> np.ndarray:
+        return self.db.clip_lengths
+
 
 class MotionListSource:
     """Reference windows cut from in-memory `RobotMotion`s (body states computed once here).
@@ -72,8 +81,8 @@ class MotionListSource:
             raise HoloError(None, f"all reference motions must share one frame rate, got {sorted(fps)}")
         self.fps = fps.pop()
         self._clips = [self._arrays(m.with_bodies(spec)) for m in motions]
-        self.lengths = np.array([m.num_frames for m in motions], dtype=np.int64)
-        w = self.lengths.astype(np.float64) if weights is None else np.asarray(weights, dtype=np.float64)
+        self.clip_lengths = np.array([m.num_frames for m in motions], dtype=np.int64)
+        w = self.clip_lengths.astype(np.float64) if weights is None else np.asarray(weights, dtype=np.float64)
         if w.shape != (len(motions),) or np.any(w < 0) or w.sum() <= 0:
             raise HoloError(None, "weights must be one non-negative number per motion, not all zero")
         self.probs = w / w.sum()
@@ -95,7 +104,7 @@ class MotionListSource:
         """Windows of `length` frames from clip `clip_index[i]`, frame `start[i]` on (padded as above)."""
         clips, starts = np.asarray(clip_index, dtype=np.int64), np.asarray(start, dtype=np.int64)
         frames = starts[:, None] + np.arange(length)[None, :]
-        valid = np.minimum(self.lengths[clips] - starts, length)
+        valid = np.minimum(self.clip_lengths[clips] - starts, length)
         frames = np.minimum(frames, (starts + valid - 1)[:, None])
         out = {k: np.stack([self._clips[c][k][f] for c, f in zip(clips, frames, strict=True)]) for k in WINDOW_KEYS}
         out.update(clip_index=clips, start=starts, fps=self.fps, valid_length=valid)
@@ -103,14 +112,14 @@ class MotionListSource:
 
     def sample_windows(self, num: int, length: int, rng: np.random.Generator) -> dict:
         clips = rng.choice(self.num_clips, size=num, p=self.probs)
-        last_start = np.maximum(self.lengths[clips] - length, 0)
+        last_start = np.maximum(self.clip_lengths[clips] - length, 0)
         starts = (rng.random(num) * (last_start + 1)).astype(np.int64)
         return self.windows(clips, starts, length)
 
     def whole_clips(self, indices: Sequence[int]) -> dict:
         """Clips `indices` from frame 0 to their end, padded to the longest of them (see `valid_length`)."""
         clips = np.asarray(indices, dtype=np.int64)
-        return self.windows(clips, np.zeros(len(clips), dtype=np.int64), int(self.lengths[clips].max()))
+        return self.windows(clips, np.zeros(len(clips), dtype=np.int64), int(self.clip_lengths[clips].max()))
 
 
 @dataclass

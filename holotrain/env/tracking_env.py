@@ -1,13 +1,17 @@
 """The motion-tracking task on N MuJoCo G1s: reference windows in, observations, rewards and dones out.
 
 One control step (50 Hz): the policy's normalised action a_t (N, 29) becomes the joint targets
-q_tar = q0 + s ⊙ a_{t−d} (d the per-episode action delay), held for `decimation` physics steps of the PD
+q_tar = q0 + s ⊙ a_{t−d} (d the per-episode action delay; with `action_offset="reference"` the offset is the
+reference's next joint angles q̂_{t+1} instead of the default pose q0), held for `decimation` physics steps of the PD
 actuators τ = kp(q_tar − q) − kd q̇; then the reference advances one frame and rewards, failures and time-outs
 are evaluated against it. Environments that are done are reset inside `step` (auto-reset); the observation
 they return is the new episode's first, and the last one of the finished episode is in `final_obs`.
 
 Training: episodes start at the first frame of a window sampled from the reference source (a random frame of
-a random clip), with all domain randomisation. Deployment (`EnvConfig.deployment()`, used by evaluation):
+a random clip, or where the policy fails with `SamplingConfig.adaptive`), with all domain randomisation.
+At a reset the previous action (observed, and penalised by the action-rate term) and the delay buffer hold
+the action that reproduces the reference's frame-0 joint angles, so the first step does not punish a policy
+for commanding the reference. Deployment (`EnvConfig.deployment()`, used by evaluation):
 `reset(windows=source.whole_clips([...]))` starts at frame 0 of whole clips and every episode runs to the
 clip's last frame or a failure; a finished environment restarts its own clip from frame 0, and nothing is
 random, so two runs with the same actions are identical.
@@ -24,9 +28,10 @@ from holodata.robot import FIVE_POINT_BODIES, PELVIS, TERMINATION_BODIES, TORSO,
 from holotrain.env import randomization as dr
 from holotrain.env.config import EnvConfig
 from holotrain.env.frames import to_local
-from holotrain.env.observations import ObsLayout, privileged_obs, proprio_obs, reference_obs
+from holotrain.env.observations import ObsLayout, anchor_obs, privileged_obs, proprio_obs, reference_obs
 from holotrain.env.reference import ReferenceFrame, ReferenceSource, ReferenceWindows
 from holotrain.env.rewards import RewardBodies, compute_rewards, root_relative_pos
+from holotrain.env.sampling import AdaptiveSampler
 from holotrain.env.sim import BatchedSim, RobotState
 from holotrain.env.terminations import compute_failures
 from holotrain.env.terrain import build_terrain_model, set_terrain
@@ -103,7 +108,8 @@ class TrackingEnv:
         n, nj = cfg.num_envs, spec.num_dofs
         self.num_envs = n
         self.num_actions = nj
-        self.layout = ObsLayout(num_dofs=nj, num_bodies=spec.num_bodies, horizon=cfg.obs.horizon)
+        self.layout = ObsLayout(num_dofs=nj, num_bodies=spec.num_bodies, horizon=cfg.obs.horizon,
+                                anchor=cfg.obs.anchor_in_actor)
         self._noise = self.layout.noise_scale(cfg.obs) if cfg.obs.noise else None
 
         rcfg = cfg.randomization
@@ -147,6 +153,10 @@ class TrackingEnv:
         self.episode_return = np.zeros(n)
         self.terrain_seed = np.zeros(n, dtype=np.int64)
         self.windows: ReferenceWindows | None = None
+        self.sampler: AdaptiveSampler | None = None
+        if cfg.sampling.adaptive and not cfg.fixed_windows:
+            self.sampler = AdaptiveSampler(source, source.clip_lengths, self.window_length,
+                                           1.0 / cfg.control_dt, cfg.sampling)
 
     # ----------------------------------------------------------------------------------------------------
     @property
@@ -170,7 +180,8 @@ class TrackingEnv:
         self.sim.close()
 
     def _sample(self, num: int) -> ReferenceWindows:
-        return self._windows(self.source.sample_windows(num, self.window_length, self.rng))
+        source = self.sampler if self.sampler is not None else self.source
+        return self._windows(source.sample_windows(num, self.window_length, self.rng))
 
     def _windows(self, w: dict) -> ReferenceWindows:
         fps = float(w["fps"])
@@ -216,8 +227,12 @@ class TrackingEnv:
             self.terrain_seed[ids] = self.rng.integers(0, 2**63 - 1, size=k)
             self._draw_terrains(ids)
         self.sim.set_state(ids, qpos, qvel)
-        self.actions[ids] = 0.0
-        self.prev_action[ids] = 0.0
+        if self.cfg.action_offset == "reference":
+            held = 0.0  # a = 0 commands the reference itself
+        else:
+            held = (w.dof_pos[ids, 0] - self.default_dof_pos[ids]) / self.action_scale
+        self.actions[ids] = held[:, None] if np.ndim(held) else held
+        self.prev_action[ids] = held
         self.delay[ids] = dr.sample_delays(rcfg, k, self.rng)
         self.push_in[ids] = dr.sample_push_steps(rcfg, k, self.cfg.control_dt, self.rng)
         self.step_count[ids] = 0
@@ -239,7 +254,8 @@ class TrackingEnv:
         if self.windows is None:
             raise RuntimeError("call reset() before state_dict()")
         w = self.windows
-        return {"sim": self.sim.state_dict(), "rng": self.rng.bit_generator.state,
+        sampler = {} if self.sampler is None else {"sampler": self.sampler.state_dict()}
+        return {"sim": self.sim.state_dict(), "rng": self.rng.bit_generator.state, **sampler,
                 "clip_index": w.clip_index.copy(), "start": w.start.copy(), "window_length": w.dof_pos.shape[1],
                 "window_sums": _window_sums(w), **{k: getattr(self, k).copy() for k in self._EPISODE_ARRAYS}}
 
@@ -265,6 +281,8 @@ class TrackingEnv:
         if self._rough:
             self._draw_terrains(np.arange(self.num_envs))
         self.rng.bit_generator.state = state["rng"]
+        if self.sampler is not None:
+            self.sampler.load_state_dict(state["sampler"])
 
     # ----------------------------------------------------------------------------------------------------
     def _observe(self, state: RobotState, rows: np.ndarray) -> Observation:
@@ -272,9 +290,11 @@ class TrackingEnv:
         w = self.windows
         frames = w.frames(rows, self.step_count[rows], self._offsets)
         ref = w.at(rows, frames[:, 0])
+        anchor = anchor_obs(state, ref, self._anchor)
+        actor_anchor = [anchor] if self.layout.anchor else []
         clean = np.concatenate([proprio_obs(state, self.default_dof_pos[rows], self.prev_action[rows]),
-                                reference_obs(w, rows, frames)], axis=-1)
-        critic = np.concatenate([clean, privileged_obs(state, ref, self._anchor)], axis=-1)
+                                *actor_anchor, reference_obs(w, rows, frames)], axis=-1)
+        critic = np.concatenate([clean, privileged_obs(state, ref, self._anchor, anchor)], axis=-1)
         obs = clean
         if self._noise is not None:
             obs = clean + self.rng.uniform(-1.0, 1.0, clean.shape) * self._noise
@@ -298,7 +318,12 @@ class TrackingEnv:
         self.actions = np.roll(self.actions, 1, axis=1)
         self.actions[:, 0] = action
         applied = self.actions[np.arange(n), self.delay]
-        target = self.default_dof_pos + self.action_scale * applied
+        rows = np.arange(n)
+        if self.cfg.action_offset == "reference":
+            offset = self.windows.dof_pos[rows, np.minimum(self.step_count + 1, self.windows.valid_length - 1)]
+        else:
+            offset = self.default_dof_pos
+        target = offset + self.action_scale * applied
 
         self.push_in -= 1
         pushed = np.flatnonzero(self.push_in <= 0)
@@ -311,7 +336,6 @@ class TrackingEnv:
         self.sim.step(target)
         self.step_count += 1
         state = self.sim.state()
-        rows = np.arange(n)
         ref = self.windows.at(rows, np.minimum(self.step_count, self.windows.valid_length - 1))
         reward, terms = compute_rewards(self.cfg.rewards, self._reward_bodies, state, ref, action,
                                         self.prev_action)
@@ -322,6 +346,8 @@ class TrackingEnv:
         failed |= exploded
         reward = np.where(exploded, 0.0, reward)
         truncated = (self.step_count >= self._timeout_step()) & ~failed
+        if self.sampler is not None:
+            self.sampler.record(self.windows.clip_index, self.windows.start + self.step_count, failed)
         self.prev_action = action.copy()
         self.episode_return += reward
         final = self._observe(state, rows)
