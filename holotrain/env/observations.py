@@ -32,7 +32,6 @@ from holotrain.env.frames import heading_rot6d, heading_to_local, projected_grav
 from holotrain.env.reference import ReferenceFrame, ReferenceWindows
 from holotrain.env.sim import RobotState
 
-
 ANCHOR_DIM = 9
 
 
