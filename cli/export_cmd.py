@@ -35,7 +35,7 @@ def export(
         model = load_policy(policy)
         try:
             with atomic_write(out) as tmp:
-                export_onnx(model, tmp)
+                export_onnx(model, tmp, interface=model.interface)
                 error = check_onnx(model, tmp) if check else None
                 if error is not None and error > EXPORT_TOLERANCE:
                     raise HoloError(out, f"onnxruntime differs from PyTorch by {error:.2e}")

@@ -65,8 +65,10 @@ def robot_metadata() -> dict[str, str]:
     }
 
 
-def export_onnx(policy: Policy, path: str | os.PathLike, metadata: dict[str, str] | None = None) -> None:
-    """Write the step graph to `path`; metadata defaults to the G1's robot constants."""
+def export_onnx(policy: Policy, path: str | os.PathLike, metadata: dict[str, str] | None = None,
+                interface: dict | None = None) -> None:
+    """Write the step graph to `path`; metadata defaults to the G1's robot constants. `interface` (the
+    training environment's `EnvConfig.interface`) is kept as JSON under `interface`."""
     import onnx
 
     cfg = policy.cfg
@@ -87,7 +89,7 @@ def export_onnx(policy: Policy, path: str | os.PathLike, metadata: dict[str, str
         "ref_slice": ",".join(map(str, cfg.ref_slice)),
     }
     props = {**{k: str(v) for k, v in layout.items()}, **metadata,
-             "policy_config": json.dumps(dataclasses.asdict(cfg))}
+             "policy_config": json.dumps(dataclasses.asdict(cfg)), "interface": json.dumps(interface or {})}
     for key, value in props.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value

@@ -93,6 +93,9 @@ class Policy(nn.Module):
     def __init__(self, cfg: PolicyConfig):
         super().__init__()
         self.cfg = cfg
+        # What its observations and actions mean in the environment (`EnvConfig.interface`), set from the
+        # checkpoint by `load_policy`; {} is the report's (checkpoints from before it existed have none).
+        self.interface: dict = {}
         d = cfg.d_model
         self.normalizer = Normalizer(cfg.obs_dim, cfg.norm_momentum)
         self.token = mlp([cfg.obs_dim, cfg.token_hidden, d])
@@ -265,4 +268,5 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
     except RuntimeError as e:
         first = str(e).strip().splitlines()
         raise HoloError(path, f"weights do not match the config: {' '.join(first[:2])}") from None
+    policy.interface = dict(ckpt.get("interface", {}))
     return policy.eval()

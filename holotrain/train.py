@@ -305,6 +305,7 @@ class Trainer:
             "episodes": {k: list(v) for k, v in self.episodes.items()},
             "processes": processes,
             "train_config": self.cfg.to_dict(),
+            "interface": self.cfg.env.interface(),
         }
 
     def save(self) -> Path:

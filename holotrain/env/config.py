@@ -198,8 +198,14 @@ class EnvConfig:
 
     def interface(self) -> dict:
         """What a policy's inputs and outputs mean in this environment; a checkpoint keeps it so that
-        evaluation builds its deployment environment to match."""
+        evaluation builds its deployment environment to match (`with_interface`)."""
         return {"action_offset": self.action_offset, "anchor_in_actor": self.obs.anchor_in_actor}
+
+    def with_interface(self, interface: dict | None) -> EnvConfig:
+        """This configuration with a policy's `interface()` (None or {}: the report's, as before it existed)."""
+        interface = interface or {}
+        obs = dataclasses.replace(self.obs, anchor_in_actor=bool(interface.get("anchor_in_actor", False)))
+        return dataclasses.replace(self, obs=obs, action_offset=str(interface.get("action_offset", "default")))
 
     def replace(self, **changes) -> EnvConfig:
         return dataclasses.replace(self, **changes)

@@ -7,6 +7,7 @@ Controllers hold per-clip state (the policy's KV cache), so each worker builds i
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Protocol
@@ -23,6 +24,7 @@ BASELINES = (PD_REPLAY, KINEMATIC)
 
 class Controller(Protocol):
     obs_dim: int | None  # the observation width it needs (None: it ignores observations)
+    interface: dict  # what its observations and actions mean (`EnvConfig.interface`; {}: the report's)
 
     def reset(self, motion: RobotMotion, default_dof_pos: np.ndarray, action_scale: np.ndarray) -> None: ...
 
@@ -37,6 +39,7 @@ class PdReplay:
     """
 
     obs_dim = None
+    interface: dict = {}
 
     def reset(self, motion: RobotMotion, default_dof_pos: np.ndarray, action_scale: np.ndarray) -> None:
         last = motion.num_frames - 1
@@ -61,6 +64,7 @@ class TorchPolicy:
         self._torch = torch
         self.policy = load_policy(path)
         self.obs_dim = self.policy.cfg.obs_dim
+        self.interface = self.policy.interface
 
     def reset(self, motion: RobotMotion, default_dof_pos: np.ndarray, action_scale: np.ndarray) -> None:
         self._cache = self.policy.new_cache(1)
@@ -90,6 +94,7 @@ class OnnxPolicy:
             self.obs_dim = int(meta["obs_dim"])
             self._cache_shape = (1, int(meta["n_layers"]), int(meta["context"]), int(meta["n_kv_heads"]),
                                  int(meta["head_dim"]))
+            self.interface = json.loads(meta.get("interface", "{}"))
         except (KeyError, ValueError):
             raise HoloError(path, "ONNX model lacks holo's policy metadata (export it with holo export)") \
                 from None
