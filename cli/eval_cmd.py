@@ -39,6 +39,11 @@ def eval_(
     suite: Annotated[str | None, typer.Option(
         "--suite", help="A suite of catalogs/ (e.g. evaluation): its sources' local copies, or the clips of "
                         "--motions that belong to it.")] = None,
+    window: Annotated[float | None, typer.Option(
+        "--window", min=1.0, help="Cut each clip into consecutive windows of this many seconds, each started "
+                                  "from the reference state of its first frame and reported as its own row "
+                                  "clip@start_s (e.g. walk1_subject1@10.0); the last, shorter window is kept "
+                                  "if it lasts at least 1 s. Dataset means are then over windows.")] = None,
     workers: Annotated[int, typer.Option("--workers", "-j", min=1, help="Worker processes.")] = 1,
     render: Annotated[str, typer.Option("--render", help="Videos of: failures, all or none.")] = "failures",
     video_seconds: Annotated[float, typer.Option(
@@ -51,13 +56,16 @@ def eval_(
     robot_xml: Annotated[str | None, typer.Option("--robot-xml", help="G1 MJCF instead of menagerie's.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON (last line).")] = False,
 ) -> None:
-    """Run the policy from frame 0 of every clip to its end or a fall (deployment mode: 50 Hz policy,
-    200 Hz PD with torque limits, no randomisation, no noise) and report MPKPE, MPJPE, root velocity error
-    and success per clip, per dataset and macro-averaged over datasets.
+    """Run the policy from frame 0 of every clip (or window) to its end or a fall (deployment mode: 50 Hz
+    policy, 200 Hz PD with torque limits, no randomisation, no noise) and report MPKPE, MPJPE, root velocity
+    error and success per clip, per dataset and macro-averaged over datasets.
 
     Example: holo eval --policy pd-replay --motions out/robot --out out/eval-pd
+
+    Example: holo eval --policy runs/walk/checkpoints/last.pt --motions out/db --window 10 --out out/eval-10s
     """
-    from holotrain.evaluation.clips import ClipSelection, find_clips, suite_clips
+    from holodata.robot import g1
+    from holotrain.evaluation.clips import ClipSelection, find_clips, suite_clips, window_clips
     from holotrain.evaluation.controllers import BASELINES, make_controller
     from holotrain.evaluation.runner import EvalSettings, evaluate, write_outputs
 
@@ -68,6 +76,9 @@ def eval_(
             selection = ClipSelection(tuple(find_clips(motions)))
         else:
             raise HoloError(None, "give --motions, --suite, or both")
+        if window is not None:
+            selection = ClipSelection(tuple(window_clips(list(selection.clips), window, g1(robot_xml))),
+                                      selection.missing)
         settings = EvalSettings(policy=policy, out=out, render=render, dump=dump, video_seconds=video_seconds,
                                 noise=noise, robot_xml=robot_xml)
         if policy not in BASELINES:

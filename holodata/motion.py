@@ -68,6 +68,15 @@ class RobotMotion:
     def replace(self, **changes) -> RobotMotion:
         return dataclasses.replace(self, **changes)
 
+    def sliced(self, start: int, stop: int) -> RobotMotion:
+        """Frames start..stop−1 as a motion of their own; filled body states and velocities are cut with
+        them, not recomputed (frame `start` keeps the velocities it has in the whole clip)."""
+        s = slice(start, stop)
+        bodies = None if self.bodies is None else BodyStates(
+            **{k: getattr(self.bodies, k)[s] for k in self.bodies.__dataclass_fields__})
+        return dataclasses.replace(self, root_pos_w=self.root_pos_w[s], root_quat_w=self.root_quat_w[s],
+                                   dof_pos=self.dof_pos[s], bodies=bodies)
+
 
 class Kinematics:
     """MuJoCo forward kinematics of the robot, reused across clips (one model and data per instance)."""

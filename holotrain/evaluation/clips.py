@@ -3,22 +3,28 @@
 A clip is named by a small picklable `EvalClip` (where it lives, never its arrays), so worker processes
 load their own clips. Its dataset, the unit of the per-dataset averages, comes from the database's
 `source_dataset` metadata, else the NPZ's, else a `catalog.parquet` beside the NPZ files (what `holo run`
-writes), else the NPZ's folder name; a suite's clips belong to their catalog source.
+writes), else the NPZ's folder name; a suite's clips belong to their catalog source. `window_clips` cuts
+clips into consecutive windows (`clip@start_s`, same dataset), each evaluated as a clip of its own from the
+reference state of its first frame.
 """
 
 from __future__ import annotations
 
+import collections
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from holodata.errors import HoloError
-from holodata.motion import DEFAULT_FPS, RobotMotion, resample
+from holodata.motion import DEFAULT_FPS, RobotMotion, resample, resample_times
 from holodata.motiondb import MANIFEST, SOURCE_KEY, MotionDB
 from holodata.npzio import load_npz, read_json_array
 from holodata.robot import RobotSpec
 
 CATALOG_FILE = "catalog.parquet"
+# A clip's last window shorter than the others is kept when at least this long (s): shorter, its few
+# frames say little, while a whole clip shorter than this is still evaluated as its one window.
+MIN_WINDOW_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -29,6 +35,9 @@ class EvalClip:
     dataset: str
     path: Path
     key: str | None = None
+    # A window of the clip: frames start..start+frames−1 at the control rate (frames None: to the end).
+    start: int = 0
+    frames: int | None = None
 
     @property
     def id(self) -> str:
@@ -122,6 +131,41 @@ def suite_clips(suite: str, motions: str | os.PathLike | None = None,
     return ClipSelection(tuple(clips), tuple(missing))
 
 
+def clip_frames(clip: EvalClip, spec: RobotSpec, fps: float = DEFAULT_FPS) -> int:
+    """The whole clip's frame count at `fps` (a database clip's from its manifest, without reading it)."""
+    if clip.key is None:
+        return _whole_clip(clip, spec, fps).num_frames
+    info = _open_db(clip.path, spec).clip_info(clip.key)
+    return info.length if abs(info.fps - fps) < 1e-9 else len(resample_times(info.length, info.fps, fps))
+
+
+def window_clips(clips: list[EvalClip], seconds: float, spec: RobotSpec, fps: float = DEFAULT_FPS,
+                 min_seconds: float = MIN_WINDOW_S) -> list[EvalClip]:
+    """Each clip cut into consecutive windows of `seconds`, named `clip@start_s` (start in s, e.g.
+    `walk1_subject1@10.0`); the last, shorter window is kept when it lasts at least `min_seconds` (a clip
+    shorter than that is its own one window). A clip whose length cannot be read stays whole, so that its
+    evaluation reports why."""
+    size = max(1, int(round(seconds * fps)))
+    least = max(1, int(round(min_seconds * fps)))
+    out: list[EvalClip] = []
+    for clip in clips:
+        try:
+            total = clip_frames(clip, spec, fps)
+        except (HoloError, OSError):
+            out.append(clip)
+            continue
+        starts = [s for s in range(0, total, size) if s == 0 or total - s >= least]
+        out.extend(replace(clip, name=f"{clip.name}@{_seconds(s / fps)}", start=s, frames=min(size, total - s))
+                   for s in starts)
+    return out
+
+
+def _seconds(t: float) -> str:
+    """10.0, 2.5, 0.24: the fewest decimals (at least one) that state a frame time at the control rate."""
+    text = f"{t:.3f}".rstrip("0")
+    return text + "0" if text.endswith(".") else text
+
+
 _DBS: dict[tuple[Path, str], MotionDB] = {}
 
 
@@ -133,12 +177,41 @@ def _open_db(path: Path, spec: RobotSpec) -> MotionDB:
     return _DBS[key]
 
 
-def load_clip(clip: EvalClip, spec: RobotSpec, fps: float = DEFAULT_FPS) -> RobotMotion:
-    """The clip at the control rate with its body states (FK when the file does not store them)."""
+def _stamp(path: Path) -> tuple[int, int]:
+    """Changes when the file (or a database's manifest) is rewritten, so a cached clip is never stale."""
+    try:
+        st = (path / MANIFEST if path.is_dir() else path).stat()
+    except OSError:
+        return 0, 0  # the load that follows reports what is wrong with the path
+    return st.st_mtime_ns, st.st_size
+
+
+_WHOLE: collections.OrderedDict[tuple, RobotMotion] = collections.OrderedDict()
+_WHOLE_KEEP = 2  # clips kept loaded per process: consecutive windows of one clip share one load and FK
+
+
+def _whole_clip(clip: EvalClip, spec: RobotSpec, fps: float) -> RobotMotion:
+    """The whole clip of `clip` at `fps` with its body states, from this process's small cache."""
     from holodata.holonpz import read_holomotion_npz
 
-    if clip.key is not None:
-        motion = _open_db(clip.path, spec).clip(clip.key)
-    else:
-        motion = read_holomotion_npz(clip.path, spec)
-    return resample(motion, fps).with_bodies(spec)
+    key = (clip.path, clip.key, str(spec.xml_path), fps, _stamp(clip.path))
+    if key not in _WHOLE:
+        motion = _open_db(clip.path, spec).clip(clip.key) if clip.key is not None \
+            else read_holomotion_npz(clip.path, spec)
+        _WHOLE[key] = resample(motion, fps).with_bodies(spec)
+        while len(_WHOLE) > _WHOLE_KEEP:
+            _WHOLE.popitem(last=False)
+    _WHOLE.move_to_end(key)
+    return _WHOLE[key]
+
+
+def load_clip(clip: EvalClip, spec: RobotSpec, fps: float = DEFAULT_FPS) -> RobotMotion:
+    """The clip (or its window) at the control rate with its body states (FK of the whole clip when the file
+    does not store them, so a window's first frame has the velocities it has in the whole clip)."""
+    motion = _whole_clip(clip, spec, fps)
+    if clip.start == 0 and clip.frames is None:
+        return motion
+    stop = motion.num_frames if clip.frames is None else clip.start + clip.frames
+    if not 0 <= clip.start < stop <= motion.num_frames:
+        raise HoloError(clip.path, f"window {clip.start}..{stop} is outside the clip's {motion.num_frames} frames")
+    return motion.sliced(clip.start, stop)

@@ -33,14 +33,6 @@ class Rollout:
     clip_frames: int
 
 
-def cut(motion: RobotMotion, frames: int) -> RobotMotion:
-    """The first `frames` frames of a motion whose body states are filled (they are cut, not recomputed)."""
-    b = motion.bodies
-    bodies = type(b)(**{k: getattr(b, k)[:frames] for k in b.__dataclass_fields__})
-    return motion.replace(root_pos_w=motion.root_pos_w[:frames], root_quat_w=motion.root_quat_w[:frames],
-                          dof_pos=motion.dof_pos[:frames], bodies=bodies)
-
-
 def kinematic(ref: RobotMotion) -> Rollout:
     """The robot placed exactly on the reference at every frame."""
     return Rollout(robot=ref, ref=ref, clip_frames=ref.num_frames)
@@ -99,4 +91,4 @@ def simulate(ref: RobotMotion, controller: Controller, spec: RobotSpec, noise: b
     qpos = np.stack(qpos)
     robot = RobotMotion(fps=ref.fps, root_pos_w=qpos[:, 0:3], root_quat_w=qpos[:, 3:7], dof_pos=qpos[:, 7:],
                         metadata={}).with_bodies(spec)
-    return Rollout(robot=robot, ref=cut(ref, len(qpos)), clip_frames=T)
+    return Rollout(robot=robot, ref=ref.sliced(0, len(qpos)), clip_frames=T)
