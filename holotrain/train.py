@@ -6,7 +6,8 @@ A run directory holds
   tb/                  TensorBoard event files
   checkpoints/last.pt  written atomically after every good iteration
   checkpoints/model_NNNNNN.pt  every `save_every` iterations, kept
-  learning_curve.png   episode length, tracking reward and return over iterations (end of `holo train`)
+  learning_curve.png   episode length, tracking reward and return over iterations, and the periodic
+                       evaluation's success rate, MPKPE and MPJPE (end of `holo train`)
 
 Resume continues exactly where the run stopped: the checkpoint holds the weights, normalisers, optimiser
 moments, learning-rate scale, iteration and episode statistics, and per process the action-noise RNG, the
@@ -73,6 +74,12 @@ class TrainConfig:
     iterations: int = 1500
     seed: int = 0
     save_every: int = 50
+    # Every eval_every iterations (0: never) the current policy is evaluated in deployment mode on
+    # eval_windows windows of eval_window_s seconds of `db` (holotrain.evaluation.periodic); the numbers go
+    # to metrics.jsonl, TensorBoard and the learning curve. A Trainer given no `db` path skips it.
+    eval_every: int = 50
+    eval_windows: int = 4
+    eval_window_s: float = 10.0
     device: str = "cpu"  # "cuda" puts each process's policy on GPU LOCAL_RANK
     # Intra-op threads of each process. One: the environments' own threads share the cores, and OpenMP
     # workers that spin on a busy core made a compact update 10x slower here than a single thread.
@@ -248,6 +255,7 @@ class Trainer:
         self.episodes = {"length": collections.deque(maxlen=EPISODE_WINDOW),
                          "return": collections.deque(maxlen=EPISODE_WINDOW)}
         self.total_steps = 0
+        self._periodic_eval = None  # built at its first use
 
     # -- checkpoints ------------------------------------------------------------------------------------
 
@@ -377,6 +385,8 @@ class Trainer:
                 self.episodes["return"].extend(stats.returns.tolist())
                 metrics = self._metrics(rollout, stats, losses, explained, t1 - t0, t2 - t1, steps)
                 self.save()
+                if cfg.eval_every > 0 and self.iteration % cfg.eval_every == 0 and cfg.db and self.rank == 0:
+                    metrics.update(self.periodic_eval())
                 if writer is not None:
                     self._log(writer, metrics)
                 if on_iteration is not None and self.rank == 0:
@@ -385,6 +395,15 @@ class Trainer:
             if writer is not None:
                 writer.close()
         return metrics
+
+    def periodic_eval(self) -> dict:
+        """The current policy's deployment-mode evaluation (`holotrain.evaluation.periodic`)."""
+        from holotrain.evaluation.periodic import PeriodicEval
+
+        if self._periodic_eval is None:
+            self._periodic_eval = PeriodicEval.of_database(self.cfg.db, self.cfg.eval_windows,
+                                                           self.cfg.eval_window_s)
+        return self._periodic_eval(self.policy)
 
     def _out_of_time(self, start: float, max_seconds: float | None) -> bool:
         """Rank 0's clock decides, so that every rank stops after the same iteration."""
@@ -420,7 +439,7 @@ class Trainer:
         for k, v in m.items():
             if k != "iteration" and isinstance(v, (int, float)) and math.isfinite(v):
                 group = ("reward" if k.startswith("term_") or "reward" in k else "episode" if k.startswith("episode")
-                         else "loss" if k.startswith("loss_") else "perf")
+                         else "loss" if k.startswith("loss_") else "eval" if k.startswith("eval_") else "perf")
                 writer.add_scalar(f"{group}/{k}", v, it)
         with open(self.run_dir / METRICS_FILE, "a", encoding="utf-8") as f:
             f.write(json.dumps(m) + "\n")
@@ -428,7 +447,8 @@ class Trainer:
 
 def plot_learning_curve(run_dir: str | os.PathLike) -> Path:
     """learning_curve.png in the run directory: mean episode length, tracking reward per step and episode
-    return over iterations, from metrics.jsonl."""
+    return over iterations, from metrics.jsonl; below them, where the run has a periodic evaluation, its
+    success rate, MPKPE and MPJPE at the iterations it was measured."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -436,13 +456,20 @@ def plot_learning_curve(run_dir: str | os.PathLike) -> Path:
 
     run_dir = Path(run_dir)
     rows = [json.loads(line) for line in (run_dir / METRICS_FILE).read_text(encoding="utf-8").splitlines()]
-    it = [m["iteration"] for m in rows]
-    panels = (("episode_length", "mean episode length (steps)"), ("tracking_reward", "tracking reward per step"),
-              ("episode_return", "mean episode return"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4))
-    for ax, (key, title) in zip(axes, panels, strict=True):
-        y = np.array([m[key] for m in rows], dtype=np.float64)
-        ax.plot(it, y, lw=1.2)
+    panels = [("episode_length", "mean episode length (steps)"), ("tracking_reward", "tracking reward per step"),
+              ("episode_return", "mean episode return")]
+    if any("eval_mpkpe_mm" in m for m in rows):
+        panels += [("eval_success_rate_pct", "eval success rate (%)"), ("eval_mpkpe_mm", "eval MPKPE (mm)"),
+                   ("eval_mpjpe_rad", "eval MPJPE (rad)")]
+    fig, axes = plt.subplots(len(panels) // 3, 3, figsize=(12.6, 3.4 * (len(panels) // 3)), squeeze=False)
+    for ax, (key, title) in zip(axes.flat, panels, strict=True):
+        measured = [m for m in rows if m.get(key) is not None]
+        it = [m["iteration"] for m in measured]
+        y = np.array([m[key] for m in measured], dtype=np.float64)
+        if key.startswith("eval_"):
+            ax.plot(it, y, lw=1.2, marker="o", ms=3)  # measured only every eval_every iterations
+        else:
+            ax.plot(it, y, lw=1.2)
         # An exploded simulation step can cost a return of -1e11; the axis keeps to the bulk of the run.
         finite = y[np.isfinite(y)]
         if finite.size > 20:

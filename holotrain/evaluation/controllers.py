@@ -48,9 +48,19 @@ class PdReplay:
 
 
 class TorchPolicy:
-    """A `save_policy` checkpoint stepped with its KV cache (action mean, no sampling), on the CPU."""
+    """A policy stepped with its KV cache (action mean, no sampling) on its own device: a `save_policy`
+    checkpoint (`load`), or the live policy of a training run (its periodic evaluation)."""
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, policy):
+        import torch
+
+        self._torch = torch
+        self.policy = policy
+        self.obs_dim = policy.cfg.obs_dim
+        self._device = policy.log_std.device
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> TorchPolicy:
         import torch
 
         from holotrain.policy import load_policy
@@ -58,17 +68,16 @@ class TorchPolicy:
         # Batch-1 steps of a small network only lose time to intra-op threads (badly so on a loaded machine:
         # ~8 ms instead of ~1 ms per step here), and evaluation spreads clips over processes instead.
         torch.set_num_threads(1)
-        self._torch = torch
-        self.policy = load_policy(path)
-        self.obs_dim = self.policy.cfg.obs_dim
+        return cls(load_policy(path))
 
     def reset(self, motion: RobotMotion, default_dof_pos: np.ndarray, action_scale: np.ndarray) -> None:
         self._cache = self.policy.new_cache(1)
 
     def act(self, obs: np.ndarray, step: int) -> np.ndarray:
-        with self._torch.no_grad():
-            mean = self.policy.step(self._torch.as_tensor(obs, dtype=self._torch.float32), self._cache)
-        return mean.numpy().astype(np.float64)
+        torch = self._torch
+        with torch.no_grad():
+            mean = self.policy.step(torch.as_tensor(obs, dtype=torch.float32, device=self._device), self._cache)
+        return mean.cpu().numpy().astype(np.float64)
 
 
 class OnnxPolicy:
@@ -115,4 +124,4 @@ def make_controller(policy: str) -> Controller:
     path = Path(policy)
     if not path.is_file():
         raise HoloError(path, f"policy not found (expected a checkpoint, an .onnx file, {' or '.join(BASELINES)})")
-    return OnnxPolicy(path) if path.suffix.lower() == ".onnx" else TorchPolicy(path)
+    return OnnxPolicy(path) if path.suffix.lower() == ".onnx" else TorchPolicy.load(path)

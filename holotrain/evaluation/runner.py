@@ -29,7 +29,7 @@ from holodata.robot import RobotSpec, g1
 from holotrain import metrics as M
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, load_clip
-from holotrain.evaluation.controllers import KINEMATIC, make_controller
+from holotrain.evaluation.controllers import KINEMATIC, Controller, make_controller
 from holotrain.evaluation.rollout import Rollout, kinematic, simulate
 
 RENDER_MODES = ("failures", "all", "none")
@@ -68,18 +68,21 @@ def _controller(policy: str):
     return make_controller(policy)
 
 
-def rollout_clip(clip: EvalClip, settings: EvalSettings, spec: RobotSpec) -> Rollout:
+def rollout_clip(clip: EvalClip, settings: EvalSettings, spec: RobotSpec,
+                 controller: Controller | None = None) -> Rollout:
     ref = load_clip(clip, spec)
     if settings.policy == KINEMATIC:
         return kinematic(ref)
-    return simulate(ref, _controller(settings.policy), spec, settings.noise)
+    return simulate(ref, controller or _controller(settings.policy), spec, settings.noise)
 
 
-def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
-    """Roll one clip out and measure it; writes its dump and video under `settings.out`. Returns its row."""
+def evaluate_clip(clip: EvalClip, settings: EvalSettings, controller: Controller | None = None) -> dict:
+    """Roll one clip out and measure it; writes its dump and video under `settings.out`. Returns its row.
+
+    `controller` drives the robot instead of `settings.policy`'s (a live policy during training)."""
     start = time.perf_counter()
     spec = g1(settings.robot_xml)
-    r = rollout_clip(clip, settings, spec)
+    r = rollout_clip(clip, settings, spec, controller)
     b, rb = r.robot.bodies, r.ref.bodies
     m = M.clip_metrics(b.body_pos_w, b.body_quat_w, r.robot.dof_pos, rb.body_pos_w, rb.body_quat_w,
                        r.ref.dof_pos, r.clip_frames)
