@@ -470,6 +470,8 @@ def plot_learning_curve(run_dir: str | os.PathLike) -> Path:
             ax.plot(it, y, lw=1.2, marker="o", ms=3)  # measured only every eval_every iterations
         else:
             ax.plot(it, y, lw=1.2)
+        if key == "eval_success_rate_pct":
+            ax.set_ylim(-3, 103)
         # An exploded simulation step can cost a return of -1e11; the axis keeps to the bulk of the run.
         finite = y[np.isfinite(y)]
         if finite.size > 20:
