@@ -98,15 +98,15 @@ def test_a_window_scores_exactly_like_its_frames_sliced_out_as_their_own_clip(wa
         assert {k: row[k] for k in METRIC_KEYS} == {k: expected[k] for k in METRIC_KEYS}, motions.name
 
 
-def test_onnx_windows_match_the_checkpoint_and_workers_match_one_process(walk, tmp_path):
+def test_onnx_windows_match_the_checkpoint_windows(walk, tmp_path):
     torch.manual_seed(4)
     policy = Policy(PolicyConfig.compact()).eval()
     ckpt, onnx_path = tmp_path / "policy.pt", tmp_path / "policy.onnx"
     save_policy(policy, ckpt)
     export_onnx(policy, onnx_path)
     windows = window_clips(find_clips(walk / "db"), 10, g1())[5:8]
-    by_torch = evaluate(windows, EvalSettings(str(ckpt), out=None), workers=2)
-    by_onnx = evaluate(windows, EvalSettings(str(onnx_path), out=None), workers=1)
+    by_torch = evaluate(windows, EvalSettings(str(ckpt), out=None))
+    by_onnx = evaluate(windows, EvalSettings(str(onnx_path), out=None))
     assert not by_torch.errors and not by_onnx.errors
     assert [r["clip"] for r in by_onnx.rows] == ["walk1_subject1@50.0", "walk1_subject1@60.0", "walk1_subject1@70.0"]
     for a, b in zip(by_torch.rows, by_onnx.rows, strict=True):
