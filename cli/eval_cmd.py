@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -79,18 +80,20 @@ def eval_(
     clips = list(selection.clips)
     if not clips:
         fail(HoloError(motions, "no clips to evaluate"))
+    start = time.perf_counter()
     with progress(json_out) as bar:
         task = bar.add_task("eval", total=len(clips))
         result = evaluate(clips, settings, workers=workers, on_done=lambda _: bar.advance(task))
+    seconds = time.perf_counter() - start  # reported, never written: the same clips give the same tables
     summary = write_outputs(result, settings, out, selection.missing)
     if json_out:
-        print_json(summary)
+        print_json({**summary, "seconds": seconds})
     else:
         for clip, error in result.errors:
             console.print(f"[red]failed[/red] {escape(clip)}: {escape(error)}", highlight=False, soft_wrap=True)
         stdout.print(_table(result.datasets, f"holo eval: {policy}"))
-        console.print(f"{len(result.rows)} / {len(clips)} clips evaluated; tables, plots and dumps in {out}",
-                      highlight=False)
+        console.print(f"{len(result.rows)} / {len(clips)} clips evaluated in {seconds:.1f} s; tables, plots and "
+                      f"dumps in {out}", highlight=False, soft_wrap=True)
     # Falling is a result; a clip that could not be evaluated at all is bad input.
     if not result.rows or result.errors:
         raise typer.Exit(1)

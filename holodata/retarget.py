@@ -940,8 +940,6 @@ def retarget_report(rt: Retargeter, qpos: np.ndarray, scaled: Targets, planted: 
         "jerk_max": float(jerk.max()),
         "max_joint_speed": float(joint_speed),
         "iterations_mean": float(stats.iterations.mean()),
-        "ik_seconds": stats.seconds,
-        "frames_per_s": T / stats.seconds if stats.seconds > 0 else 0.0,
         "scale": {k: round(v, 4) if isinstance(v, float) else v for k, v in scaled.scale.items()},
     }
 
@@ -961,11 +959,13 @@ def code_version() -> str:
 
 @dataclass
 class RetargetResult:
-    """motion: the robot clip (report in `metadata['retarget']`) · targets: what the IK tracked · report."""
+    """motion: the robot clip (report in `metadata['retarget']`) · targets: what the IK tracked · report ·
+    ik_seconds: wall time of the IK loop (kept out of the report, so the same clip gives the same bytes)."""
 
     motion: RobotMotion
     targets: Targets
     report: dict
+    ik_seconds: float
 
 
 def drop_reference_frames(human: HumanMotion, max_speed_mps: float = MAX_HUMAN_SPEED_MPS,
@@ -1044,7 +1044,7 @@ def retarget(human: HumanMotion, config: RetargetConfig | str | Path | None = No
     }
     quat = rot.quat_normalize(qpos[:, 3:7])
     motion = RobotMotion(float(fps), qpos[:, :3].copy(), quat, qpos[:, 7:].copy(), meta)
-    return RetargetResult(motion, planted, report)
+    return RetargetResult(motion, planted, report, stats.seconds)
 
 
 # --- files ----------------------------------------------------------------------------------------------
@@ -1071,9 +1071,9 @@ def retarget_file(src: str | Path, out_dir: str | Path, config: str | Path | Non
     """Import `src` (HumanMotion NPZ, AMASS NPZ or BVH), retarget it and write `out_dir/<stem>.npz`.
 
     Returns a summary row (file, out, ok, skipped, frames, seconds and frames_per_s of the whole file,
-    ik_frames_per_s of the IK loop alone, mean_err_mm, max_err_mm, limit_violations, max_penetration_m,
-    self_collision_frames). With `resume`, an output made from the same
-    input, config and code version is kept and reported as skipped. Bad input raises `HoloError` and writes
+    ik_frames_per_s of the IK loop alone (None when skipped), mean_err_mm, max_err_mm, limit_violations,
+    max_penetration_m, self_collision_frames). With `resume`, an output made from the same input, config and
+    code version is kept and reported as skipped. Bad input raises `HoloError` and writes
     nothing.
     """
     from holodata.holonpz import write_holomotion_npz
@@ -1092,15 +1092,18 @@ def retarget_file(src: str | Path, out_dir: str | Path, config: str | Path | Non
     if resume and is_up_to_date(out, digest, retargeter.config):
         rep = _stored_metadata(out)["retarget"]
         seconds = time.perf_counter() - start
-        return {**row, "skipped": True, **_summary(rep), "seconds": seconds, "frames_per_s": rep["frames"] / seconds}
+        return {**row, "skipped": True, **_summary(rep), "seconds": seconds, "frames_per_s": rep["frames"] / seconds,
+                "ik_frames_per_s": None}
     result = retarget(human, retargeter=retargeter, checker=checker)
     motion = result.motion.replace(metadata={**result.motion.metadata, "input_sha256": digest})
     write_holomotion_npz(out, motion, spec)
     seconds = time.perf_counter() - start
-    return {**row, **_summary(result.report), "seconds": seconds, "frames_per_s": result.report["frames"] / seconds}
+    frames = result.report["frames"]
+    return {**row, **_summary(result.report), "seconds": seconds, "frames_per_s": frames / seconds,
+            "ik_frames_per_s": frames / result.ik_seconds if result.ik_seconds > 0 else None}
 
 
 def _summary(report: dict) -> dict:
     keys = ("frames", "mean_err_mm", "max_err_mm", "limit_violations", "max_penetration_m",
             "self_collision_frames")
-    return {**{k: report[k] for k in keys}, "ik_frames_per_s": report["frames_per_s"]}
+    return {k: report[k] for k in keys}

@@ -244,3 +244,18 @@ def test_an_unreadable_clip_in_the_folder_is_reported_and_the_rest_evaluated(tmp
     assert "not a readable NPZ" in summary["failed_clips"][0]["error"]
     rows = pq.read_table(tmp_path / "out" / "clips.parquet").to_pylist()
     assert len(rows) == 1 and rows[0]["clip"] == "good" and rows[0]["mpkpe_mm"] == 0.0
+
+
+def test_the_same_evaluation_writes_the_same_bytes(tmp_path):
+    from tests.test_motion import spinning_motion
+
+    write_holomotion_npz(tmp_path / "clips" / "spin.npz", spinning_motion(T=30))
+    outs = [tmp_path / name for name in ("a", "b")]
+    for out in outs:
+        res = runner.invoke(app, ["eval", "--policy", "kinematic", "--motions", str(tmp_path / "clips"), "--out",
+                                  str(out), "--render", "none", "--json"])
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.stdout.strip().splitlines()[-1])["seconds"] > 0  # timings are reported, not written
+    for name in ("clips.parquet", "clips.csv", "datasets.parquet", "datasets.csv", "summary.json",
+                 "rollouts/clips/spin.npz"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name

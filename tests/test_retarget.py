@@ -146,6 +146,20 @@ def test_retargeting_is_deterministic():
     assert np.array_equal(a.qpos(), b.qpos())
 
 
+def test_the_same_clip_gives_the_same_bytes_and_timings_stay_out_of_the_file(tmp_path):
+    from holodata.demo import write_demo_amass
+
+    src = write_demo_amass(tmp_path / "walk.npz", seconds=1.0, stand_seconds=0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the template-skeleton warning
+        rows = [retarget_file(src, tmp_path / name, resume=False) for name in ("a", "b")]
+    a, b = (Path(r["out"]).read_bytes() for r in rows)
+    assert a == b
+    assert all(r["ik_frames_per_s"] > 0 and r["seconds"] > 0 for r in rows)  # timings are reported, not stored
+    report = read_holomotion_npz(rows[0]["out"]).metadata["retarget"]
+    assert not {"ik_seconds", "frames_per_s", "seconds"} & set(report)
+
+
 @requires_shared
 def test_sunken_human_never_sinks_the_robot():
     """A human 8 cm under the floor (a bad ground offset) still gives a robot on top of it."""

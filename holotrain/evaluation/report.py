@@ -32,7 +32,6 @@ CLIP_SCHEMA = pa.schema([
     ("failure_frame", pa.int64()),
     ("mpkpe_local_mm", pa.float64()),
     ("mpkpe_pa_mm", pa.float64()),
-    ("seconds", pa.float64()),
     ("rollout", pa.string()),
     ("video", pa.string()),
 ])

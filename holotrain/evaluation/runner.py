@@ -17,7 +17,6 @@ import json
 import multiprocessing
 import os
 import re
-import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -77,7 +76,6 @@ def rollout_clip(clip: EvalClip, settings: EvalSettings, spec: RobotSpec) -> Rol
 
 def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
     """Roll one clip out and measure it; writes its dump and video under `settings.out`. Returns its row."""
-    start = time.perf_counter()
     spec = g1(settings.robot_xml)
     r = rollout_clip(clip, settings, spec)
     b, rb = r.robot.bodies, r.ref.bodies
@@ -101,7 +99,6 @@ def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
             path = settings.out / "videos" / rel.with_suffix(".mp4")
             render_qpos(r.robot.qpos()[first:], r.robot.fps, path, spec, ghost_qpos=r.ref.qpos()[first:])
             row["video"] = str(path.relative_to(settings.out))
-    row["seconds"] = time.perf_counter() - start
     return row
 
 
