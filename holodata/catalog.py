@@ -2,7 +2,8 @@
 
 A row records where the clip came from (source dataset and licence, source file and sha256), how it was
 made (importer and its parameters, retarget configuration hash, code version), what was decided about it
-(scores, decision) and every artifact made from it (path and sha256), with a timestamp. Scores, artifacts
+(scores, decision) and every artifact made from it (path and sha256). It holds no timestamps or timings:
+the same corpus gives the same bytes. Scores, artifacts
 and extra fields are open-ended: each name becomes a column (`score_<name>`, `artifact_<name>` and
 `artifact_<name>_sha256`, `<name>`), so the catalog grows with the pipeline without a schema change.
 
@@ -13,7 +14,6 @@ folder can be moved as a whole; `verify` resolves them the same way.
 from __future__ import annotations
 
 import ast
-import datetime as dt
 import functools
 import hashlib
 import json
@@ -50,7 +50,6 @@ CORE_SCHEMA = pa.schema([
     ("decision", pa.string()),
     ("accepted", pa.bool_()),
     ("reasons", pa.string()),  # "; "-joined
-    ("created_at", pa.timestamp("us", tz="UTC")),
 ])
 SCORE_PREFIX = "score_"
 ARTIFACT_PREFIX = "artifact_"
@@ -89,12 +88,12 @@ def clip_row(*, clip_id: str, source_dataset: str, licence: str, source_file: st
              accepted: bool | None = None, artifacts: Mapping[str, str | os.PathLike] | None = None,
              artifact_sha256: Mapping[str, str] | None = None, source_sha256: str | None = None,
              extra: Mapping[str, object] | None = None, code: str | None = None,
-             created_at: dt.datetime | None = None, root: str | os.PathLike | None = None) -> dict:
+             root: str | os.PathLike | None = None) -> dict:
     """One catalog row. Hashes of the source file and of each artifact are computed unless given
     (`source_sha256`, `artifact_sha256[name]`: a pipeline that caches by content already knows them).
 
     `root` is the catalog's folder (artifact paths inside it are stored relative to it). `accepted`
-    defaults to the decision being one of `KEPT_DECISIONS`. `created_at` defaults to now (UTC).
+    defaults to the decision being one of `KEPT_DECISIONS`.
     """
     artifacts = dict(artifacts or {})
     known = dict(artifact_sha256 or {})
@@ -115,7 +114,6 @@ def clip_row(*, clip_id: str, source_dataset: str, licence: str, source_file: st
         "decision": decision,
         "accepted": (decision in KEPT_DECISIONS) if accepted is None else bool(accepted),
         "reasons": "; ".join(reasons),
-        "created_at": created_at or dt.datetime.now(dt.timezone.utc),
     }
     for name, value in (scores or {}).items():
         row[SCORE_PREFIX + name] = None if value is None else float(value)

@@ -23,7 +23,6 @@ import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 
 from holodata.errors import HoloError, error_line, sha256_file, write_text_atomic
@@ -34,7 +33,6 @@ from holodata.tomlfile import read_toml
 ROBOT_SUFFIXES = (".csv", ".pkl")
 HUMAN_SUFFIXES = (".bvh",)
 INPUT_SUFFIXES = (".npz", ".csv", ".bvh", ".pkl")
-TIMING_KEYS = ("frames_per_s", "ik_seconds", "seconds")
 
 
 @dataclass(frozen=True)
@@ -149,7 +147,7 @@ def _stage(name: str, out: Path, params: dict, inputs: list[Path], modules: tupl
     key = StageKey(name, code_version(*modules), params, tuple(sha256_file(p) for p in inputs))
     if not is_fresh(out, key):
         make(out)
-        write_stamp(out, key, created=_now())
+        write_stamp(out, key)
         outcome.stages_run.append(name)
     outcome.artifacts[name] = str(out)
     return out
@@ -196,10 +194,7 @@ def _retarget(human_npz: Path, config: PipelineConfig, out: Path) -> None:
     from holodata.human import load_human
     from holodata.retarget import retarget
 
-    result = retarget(load_human(human_npz), config.retarget_config)
-    # Wall-clock timings would make the artifact differ run to run; the cache needs it reproducible.
-    report = {k: v for k, v in result.motion.metadata.get("retarget", {}).items() if k not in TIMING_KEYS}
-    write_holomotion_npz(out, result.motion.replace(metadata={**result.motion.metadata, "retarget": report}))
+    write_holomotion_npz(out, retarget(load_human(human_npz), config.retarget_config).motion)
 
 
 def _convert(job: ClipJob, out: Path) -> None:
@@ -236,10 +231,6 @@ def _scorer(score_config: str | None):
 
 def _file_digest(path: str | None) -> str | None:
     return sha256_file(path) if path else None
-
-
-def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
 @dataclass
@@ -311,8 +302,8 @@ def write_run_catalog(outcomes: list[ClipOutcome], jobs: list[ClipJob], config: 
                       packed: dict[str, tuple[str, str]], path: Path) -> Path:
     """One catalog row per clip from the stamped artifacts.
 
-    `packed` maps clip id → (shard path, shard sha256) for the clips in the database. Hashes and times come
-    from the stamps, so an interrupted-and-resumed run catalogues exactly what an uninterrupted one does.
+    `packed` maps clip id → (shard path, shard sha256) for the clips in the database. Hashes come from the
+    stamps, so an interrupted-and-resumed run catalogues exactly what an uninterrupted one does.
     """
     from holodata.catalog import clip_row, write_catalog
 
@@ -331,7 +322,6 @@ def write_run_catalog(outcomes: list[ClipOutcome], jobs: list[ClipJob], config: 
         extra = {"ok": o.ok, "error": o.error, "valid": report.get("ok"),
                  "validate_errors": "; ".join(report.get("errors", []))}
         extra.update({f"code_version_{stage}": st["code"] for stage, st in stamps.items()})
-        created = max((st.get("created") for st in stamps.values() if st.get("created")), default=None)
         rows.append(clip_row(
             clip_id=o.clip_id, source_dataset=job.source.dataset_name, licence=job.source.licence,
             source_file=job.path, importer="retarget" if "retarget" in o.artifacts else "convert",
@@ -340,7 +330,6 @@ def write_run_catalog(outcomes: list[ClipOutcome], jobs: list[ClipJob], config: 
             retarget_config=_file_digest(config.retarget_config), num_frames=named.get("frames"),
             fps=50.0 if named else None, decision=score.get("decision"), score=score.get("score"), scores=named,
             reasons=score.get("reasons", ()), accepted=o.clip_id in packed, artifacts=artifacts,
-            artifact_sha256=hashes, extra=extra, code=stamps.get("score", {}).get("code"),
-            created_at=datetime.fromisoformat(created) if created else None, root=path.parent))
+            artifact_sha256=hashes, extra=extra, code=stamps.get("score", {}).get("code"), root=path.parent))
     write_catalog(rows, path)
     return path

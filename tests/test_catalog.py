@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 from pathlib import Path
 
-import pyarrow as pa
 import pytest
 from typer.testing import CliRunner
 
@@ -17,7 +15,6 @@ from holodata.sources import load_sources
 from tests.conftest import requires_shared
 
 runner = CliRunner()
-T0 = dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=dt.timezone.utc)
 
 
 def _rows(tmp_path: Path) -> list[dict]:
@@ -41,7 +38,7 @@ def _rows(tmp_path: Path) -> list[dict]:
                              retarget_config={"solver": "mink", "iterations": 3}, num_frames=frames, fps=50.0,
                              decision=decision, score=1.0 - scores["jitter"], scores=scores,
                              reasons=[] if decision == "accept" else ["jitter"], artifacts=arts,
-                             extra={"retarget_ms": frames * 0.5}, code="holo test", created_at=T0,
+                             extra={"retarget_iterations": frames // 2}, code="holo test",
                              root=tmp_path))
     return rows
 
@@ -52,18 +49,23 @@ def test_rows_round_trip_with_dynamic_columns(tmp_path):
     table = read_catalog(path)
     assert table.column_names[:3] == ["clip_id", "source_dataset", "licence"]
     assert {"score_jitter", "score_skate", "score_penetration", "artifact_human", "artifact_human_sha256",
-            "artifact_robot", "artifact_robot_sha256", "retarget_ms"} <= set(table.column_names)
+            "artifact_robot", "artifact_robot_sha256", "retarget_iterations"} <= set(table.column_names)
     walk = table.to_pylist()[0]
     assert walk["artifact_robot"] == "robot/walk.npz"  # relative to the catalog's folder
     assert walk["artifact_robot_sha256"] == sha256_file(tmp_path / "robot" / "walk.npz")
     assert walk["source_sha256"] == sha256_file(tmp_path / "raw" / "walk.bvh")
     assert walk["retarget_config_sha256"] == config_hash({"iterations": 3, "solver": "mink"})
     assert json.loads(walk["importer_params"]) == {"fps": 50.0, "scale": 0.01}
-    assert walk["duration_s"] == 30.0 and walk["accepted"] and walk["created_at"] == T0
+    assert walk["duration_s"] == 30.0 and walk["accepted"]
     assert table.to_pylist()[1]["score_skate"] is None and not table.to_pylist()[1]["accepted"]
-    assert table.schema.field("created_at").type == pa.timestamp("us", tz="UTC")
     with pytest.raises(HoloError, match="clip_id 'walk' appears in more than one row"):
         write_catalog(rows + rows[:1], tmp_path / "dup.parquet")
+
+
+def test_the_same_clips_give_the_same_catalog_bytes(tmp_path):
+    # No timestamps or timings in a row: a catalog can be compared, and hashed, across runs and machines.
+    first = write_catalog(_rows(tmp_path), tmp_path / "a.parquet").read_bytes()
+    assert write_catalog(_rows(tmp_path), tmp_path / "b.parquet").read_bytes() == first
 
 
 def test_summary_by_source(tmp_path):
@@ -134,7 +136,7 @@ def test_verify_catches_one_flipped_byte_in_a_shard(tmp_path):
     # A pipeline-style catalog: each clip row names the shard holding it (`<name>_path` + `<name>_sha256`).
     rows = [{**clip_row(clip_id=c.motion_key, source_dataset="lafan1", licence="CC BY-NC-ND 4.0",
                         source_file=tmp_path / f"{c.motion_key}.npz", importer="holomotion-npz",
-                        num_frames=c.length, fps=c.fps, decision="accept", code="holo test", created_at=T0),
+                        num_frames=c.length, fps=c.fps, decision="accept", code="holo test"),
              "db_shard_path": f"db/{c.shard_file}",
              "db_shard_sha256": next(s["sha256"] for s in result.shards if s["file"] == c.shard_file)}
             for c in result.clips]

@@ -25,11 +25,9 @@ def demo_json(out: Path, *extra) -> dict:
 
 
 def db_state(run: Path) -> dict:
-    """Every file of the database with its bytes, and the catalog without its timestamps."""
+    """Every file of the database and the catalog with its bytes (neither holds a timestamp or a timing)."""
     files = {str(p.relative_to(run)): p.read_bytes() for p in sorted((run / "db").rglob("*")) if p.is_file()}
-    table = pq.read_table(run / "catalog.parquet")
-    keep = [c for c in table.column_names if c != "created_at"]
-    return {"db": files, "catalog": table.select(keep).to_pylist()}
+    return {"db": files, "catalog": (run / "catalog.parquet").read_bytes()}
 
 
 def test_demo_runs_every_stage_and_a_rerun_changes_nothing(tmp_path):
