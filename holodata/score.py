@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -361,17 +360,26 @@ class Scorer:
         return ClipScore(file=file, decision=decision, reasons=reasons, score=composite, scores=scores)
 
     def score_file(self, path: str | Path) -> ClipScore:
-        """Load a HoloMotion NPZ (robot) or a HumanMotion NPZ (it has `joint_pos_w`) and score it; bad files
-        raise `HoloError`."""
-        from holodata.holonpz import read_holomotion_npz
+        """Load a HoloMotion NPZ (robot) or a HumanMotion NPZ (it has `joint_pos_w`) and score it. A clip with
+        NaN or Inf in its motion is rejected (reason `finite`, naming the array and frame); a file that cannot
+        be read raises `HoloError`."""
+        from holodata.holonpz import motion_from_arrays
+        from holodata.npzio import load_npz
 
         path = Path(path)
-        if zipfile.is_zipfile(path) and _has_member(path, "joint_pos_w.npy"):
+        arrays = load_npz(path)
+        for name, a in arrays.items():
+            if a.dtype.kind == "f" and a.ndim > 0 and not np.isfinite(a).all():
+                first = int(np.argwhere(~np.isfinite(a))[0][0])
+                return ClipScore(file=str(path), decision="reject", score=0.0,
+                                 reasons=(f"finite: '{name}' has NaN or Inf (first at frame {first})",),
+                                 scores={"finite": 0.0, "frames": float(a.shape[0])})
+        if "joint_pos_w" in arrays:
             from holodata.human import load_human
 
             motion = load_human(path)
         else:
-            motion = read_holomotion_npz(path, self.spec).replace(bodies=None)
+            motion = motion_from_arrays(path, arrays, self.spec).replace(bodies=None)
         return self.score_motion(motion, file=str(path))
 
     def robot_scores(self, motion: RobotMotion) -> dict[str, float]:
@@ -466,11 +474,6 @@ ROBOT_ONLY_SCORES = (
     "joint_limit_excess_max", "penetration_max_m", "penetration_frames", "self_collision_frames",
     "self_collision_ratio", *DYNAMICS_SCORES,
 )
-
-
-def _has_member(path: Path, name: str) -> bool:
-    with zipfile.ZipFile(path) as z:
-        return name in z.namelist()
 
 
 def _human_feet(motion) -> np.ndarray:

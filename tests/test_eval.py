@@ -193,14 +193,18 @@ def test_suite_resolves_local_copies_and_reports_a_missing_dataset(clips, tmp_pa
     assert sorted(m["dataset"] for m in summary["missing_datasets"]) == ["TikTokDance", "Twist2"]
 
 
-def test_a_one_frame_clip_has_no_velocity_error_and_summary_json_stays_strict(clips, tmp_path):
+def test_a_one_frame_clip_is_refused_not_a_success_and_summary_json_stays_strict(clips, tmp_path):
     one = tmp_path / "one"
-    write_holomotion_npz(one / "still.npz", short(read_holomotion_npz(clips / "walk" / "walk1_subject1.npz"), 0, 1))
+    walk = read_holomotion_npz(clips / "walk" / "walk1_subject1.npz")
+    write_holomotion_npz(one / "still.npz", short(walk, 0, 1))
+    write_holomotion_npz(one / "piece.npz", short(walk, 0, 2))
     res = runner.invoke(app, ["eval", "--policy", "pd-replay", "--motions", str(one), "--out", str(tmp_path / "o"),
                               "--json"])
-    assert res.exit_code == 0, res.output
+    assert res.exit_code == 1, res.output  # a clip that cannot be evaluated is bad input
     summary = json.loads((tmp_path / "o" / "summary.json").read_text(), parse_constant=pytest.fail)
-    assert summary["macro"]["root_vel_err_mm_per_frame"] is None and summary["macro"]["success_rate_pct"] == 100.0
+    [failed] = summary["failed_clips"]
+    assert failed["clip"].endswith("/still") and "has 1 frame at 50 fps" in failed["error"]
+    assert summary["clips"] == 1 and summary["macro"]["root_vel_err_mm_per_frame"] is not None
 
 
 def test_dataset_means_pool_frames_and_the_macro_average_weighs_datasets_not_clips():

@@ -210,6 +210,32 @@ def test_non_finite_and_short_clips_are_rejected(scorer, clean):
     assert short.decision == "reject" and "duration_s" in reason_names(short.reasons)
 
 
+def test_a_file_with_nan_is_rejected_by_the_cli_not_an_error(tmp_path):
+    from typer.testing import CliRunner
+
+    from cli.app import app
+    from holodata.demo import write_demo_amass
+    from holodata.holonpz import write_holomotion_npz
+    from holodata.human import save_human
+    from holodata.importer import import_file
+    from holodata.npzio import load_npz, save_npz
+    from tests.test_motion import spinning_motion
+
+    write_holomotion_npz(tmp_path / "robot.npz", spinning_motion(T=60))
+    with pytest.warns(UserWarning):  # the template skeleton
+        save_human(import_file(write_demo_amass(tmp_path / "walk.npz", seconds=1.0)), tmp_path / "human.npz")
+    for name, key in (("robot.npz", "ref_dof_pos"), ("human.npz", "joint_pos_w")):
+        arrays = load_npz(tmp_path / name)
+        arrays[key][7, 2] = np.inf if name == "human.npz" else np.nan
+        save_npz(tmp_path / name, arrays)
+    res = CliRunner().invoke(app, ["score", str(tmp_path / "robot.npz"), str(tmp_path / "human.npz"), "--json"])
+    assert res.exit_code == 0, res.output  # a rejected clip is a result; only unreadable files are errors
+    rows = {Path(r["file"]).name: r for r in json.loads(res.stdout.strip().splitlines()[-1])}
+    for name, key in (("robot.npz", "ref_dof_pos"), ("human.npz", "joint_pos_w")):
+        assert rows[name]["decision"] == "reject" and rows[name]["score"] == 0.0
+        assert rows[name]["reasons"] == [f"finite: '{key}' has NaN or Inf (first at frame 7)"]
+
+
 def test_decide_composite_and_thresholds():
     cfg = ScoreConfig()
     base = {"duration_s": 10.0, "finite": 1.0, "root_speed_max": 0.0}

@@ -22,7 +22,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from holodata.errors import error_line, write_text_atomic
+from holodata.errors import HoloError, error_line, write_text_atomic
 from holodata.holonpz import motion_arrays, write_holomotion_npz
 from holodata.robot import RobotSpec, g1
 from holotrain import metrics as M
@@ -68,7 +68,13 @@ def _controller(policy: str):
 
 
 def rollout_clip(clip: EvalClip, settings: EvalSettings, spec: RobotSpec) -> Rollout:
+    """The clip's rollout; a clip of one frame at the control rate is refused (`HoloError`): with no control
+    step there is nothing to track, no velocity to compare and no success to claim."""
     ref = load_clip(clip, spec)
+    if ref.num_frames < 2:
+        where = clip.path if clip.key is None else f"{clip.path} (clip {clip.key!r})"
+        raise HoloError(where, f"has {ref.num_frames} frame at {ref.fps:g} fps; evaluation needs at least 2 "
+                        "(one control step)")
     if settings.policy == KINEMATIC:
         return kinematic(ref)
     return simulate(ref, _controller(settings.policy), spec, settings.noise)
