@@ -10,6 +10,7 @@ from rich.markup import escape
 from cli.common import console, expand_inputs, print_json, run_batch
 from holodata.convert import FORMATS, convert_file
 from holodata.holonpz import write_holomotion_npz
+from holodata.inputs import output_clashes
 from holodata.robot import g1
 
 
@@ -28,8 +29,11 @@ def convert(
     """
     spec = g1(robot_xml)
     files = expand_inputs(src, (".csv", ".npz", ".pkl"))
+    clashes = output_clashes(files, out)
 
     def one(path: Path) -> dict:
+        if path in clashes:
+            raise clashes[path]
         motion = convert_file(path, fmt=fmt, fps=fps, spec=spec, trust_pickle=trust_pickle)
         dst = write_holomotion_npz(out / f"{path.stem}.npz", motion, spec)
         return {"out": str(dst), "frames": motion.num_frames, "fps": motion.fps}

@@ -8,9 +8,9 @@ from pathlib import Path
 import typer
 
 from cli.common import console, expand_inputs, print_json, run_batch
-from holodata.errors import HoloError
 from holodata.human import save_human
 from holodata.importer import FORMATS, SUFFIXES, import_file
+from holodata.inputs import output_clashes
 
 
 def import_motions(
@@ -38,16 +38,13 @@ def import_motions(
     Example: holo import ../shared/data/amass ../shared/data/bvh/*.bvh --out out/human --fps 50
     """
     files = expand_inputs(src, SUFFIXES)
-    outputs: dict[Path, Path] = {}
+    clashes = output_clashes(files, out)
     seen_warnings: set[str] = set()
 
     def one(path: Path) -> dict:
+        if path in clashes:
+            raise clashes[path]
         dst = out / f"{path.stem}.npz"
-        key = dst.resolve()
-        if key in outputs:
-            raise HoloError(path, f"output {dst} would overwrite the one from {outputs[key]}")
-        if path.exists() and key == path.resolve():
-            raise HoloError(path, "output would overwrite the input; choose another --out")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             motion = import_file(path, fmt=fmt, body_model=body_model, fps=fps, start=start, end=end,
@@ -58,7 +55,6 @@ def import_motions(
                 seen_warnings.add(str(w.message))
                 console.print(f"[yellow]warning:[/yellow] {w.message}", highlight=False, soft_wrap=True)
         save_human(motion, dst)
-        outputs[key] = path
         meta = motion.metadata
         return {"out": str(dst), "frames": motion.num_frames, "fps": motion.fps,
                 "duration_s": motion.duration_s, "skeleton": meta["skeleton"],

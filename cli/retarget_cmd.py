@@ -11,6 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from cli.common import console, error_line, expand_inputs, print_json, progress, stdout
+from holodata.inputs import output_clashes
 from holodata.retarget import retarget_file
 
 JSON_KEYS = ("file", "ok", "skipped", "frames", "seconds", "frames_per_s", "ik_frames_per_s", "mean_err_mm",
@@ -46,13 +47,9 @@ def retarget(
     Example: holo retarget ../shared/data/amass ../shared/data/bvh --out out/robot --workers 2 --json
     """
     files = expand_inputs(src, (".npz", ".bvh"))
-    rows: list[dict | None] = [None] * len(files)
-    # Outputs are named by stem: a second input with the same stem would overwrite the first one's output.
-    first: dict[str, Path] = {}
-    for i, f in enumerate(files):
-        if first.setdefault(f.stem, f) != f:
-            rows[i] = {"file": str(f), "ok": False,
-                       "error": f"{f}: output {f.stem}.npz would overwrite that of {first[f.stem]}"}
+    clashes = output_clashes(files, out)
+    rows: list[dict | None] = [{"file": str(f), "ok": False, "error": str(clashes[f])} if f in clashes else None
+                               for f in files]
     todo = [i for i, r in enumerate(rows) if r is None]
     jobs = {i: (str(files[i]), str(out), str(config) if config else None, robot_xml, not force) for i in todo}
     with progress(quiet=json_out) as bar:

@@ -1,10 +1,12 @@
-"""Input expansion shared by every batch command and the pipeline."""
+"""Input expansion and output naming shared by every batch command and the pipeline."""
 
 from __future__ import annotations
 
 import glob
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+
+from holodata.errors import HoloError
 
 
 def expand_inputs(items: Sequence[str], suffixes: Iterable[str]) -> list[Path]:
@@ -31,3 +33,20 @@ def expand_inputs(items: Sequence[str], suffixes: Iterable[str]) -> list[Path]:
             seen.add(key)
             unique.append(f)
     return unique
+
+
+def output_clashes(files: Sequence[Path], out_dir: Path, suffix: str = ".npz") -> dict[Path, HoloError]:
+    """Inputs whose output `out_dir/<stem><suffix>` would overwrite an earlier input's or the input itself,
+    each with the one-line error naming both files. Batch commands refuse these before writing anything."""
+    first: dict[Path, Path] = {}
+    clashes: dict[Path, HoloError] = {}
+    for f in files:
+        dst = out_dir / f"{f.stem}{suffix}"
+        key = dst.resolve()
+        if key in first:
+            clashes[f] = HoloError(f, f"output {dst} would overwrite that of {first[key]}")
+        elif f.exists() and key == f.resolve():
+            clashes[f] = HoloError(f, "output would overwrite the input; choose another --out")
+        else:
+            first[key] = f
+    return clashes

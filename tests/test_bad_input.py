@@ -117,3 +117,17 @@ def test_a_batch_goes_on_past_a_bad_clip(tmp_path):
     assert result.exit_code == 1
     assert {r["file"].split("/")[-1]: r["ok"] for r in rows} == {"bad.npz": False, "good.npz": True}
     assert [p.name for p in (tmp_path / "out").iterdir()] == [good.name]
+
+
+def test_two_inputs_with_one_stem_are_refused_not_overwritten(tmp_path):
+    first = write_holomotion_npz(tmp_path / "d1" / "a.npz", spinning_motion(T=20))
+    second = write_holomotion_npz(tmp_path / "d2" / "a.npz", spinning_motion(T=30))
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["convert", str(first), str(second), "--out", str(out), "--json"])
+    assert result.exit_code == 1
+    rows = {r["file"]: r for r in json.loads(result.stdout.strip().splitlines()[-1])}
+    assert rows[str(first)]["ok"] and not rows[str(second)]["ok"]
+    error = rows[str(second)]["error"]
+    assert str(first) in error and str(second) in error and "would overwrite" in error
+    assert [p.name for p in out.iterdir()] == ["a.npz"]
+    assert np.load(out / "a.npz")["ref_dof_pos"].shape[0] == 20  # the first input's, untouched

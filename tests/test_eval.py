@@ -263,3 +263,19 @@ def test_the_same_evaluation_writes_the_same_bytes(tmp_path):
     for name in ("clips.parquet", "clips.csv", "datasets.parquet", "datasets.csv", "summary.json",
                  "rollouts/clips/spin.npz"):
         assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+
+
+def test_clip_names_in_any_script_keep_their_own_dumps(tmp_path):
+    from tests.test_motion import spinning_motion
+
+    names = {"走路 walk": 30, "跑步 walk": 40, "a b": 20, "a_b": 25}
+    for name, frames in names.items():
+        write_holomotion_npz(tmp_path / "clips" / f"{name}.npz", spinning_motion(T=frames))
+    res = runner.invoke(app, ["eval", "--policy", "kinematic", "--motions", str(tmp_path / "clips"), "--out",
+                              str(tmp_path / "out"), "--render", "none"])
+    assert res.exit_code == 0, res.output
+    rows = pq.read_table(tmp_path / "out" / "clips.parquet").to_pylist()
+    dumps = {r["clip"]: r["rollout"] for r in rows}
+    assert len(set(dumps.values())) == 4 and dumps["走路 walk"] == "rollouts/clips/走路_walk.npz"
+    for clip, dump in dumps.items():
+        assert np.load(tmp_path / "out" / dump)["ref_dof_pos"].shape[0] == names[clip]

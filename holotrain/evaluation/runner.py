@@ -17,6 +17,7 @@ import json
 import multiprocessing
 import os
 import re
+import unicodedata
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -58,7 +59,24 @@ class EvalSettings:
 
 
 def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", name) or "clip"
+    """A file name keeping every letter and digit of `name`, in any script (`走路 walk` → `走路_walk`)."""
+    return re.sub(r"[^\w.-]+", "_", unicodedata.normalize("NFC", name)).lstrip(".") or "clip"
+
+
+def output_names(clips: Sequence[EvalClip]) -> list[str]:
+    """Per clip, `<dataset>/<clip>` (no suffix) for its dump and video: unique, also on a file system that
+    ignores case; a name that clashes once made safe gets `_2`, `_3`, … in the order of `clips`."""
+    taken: set[str] = set()
+    names = []
+    for c in clips:
+        base = f"{_safe(c.dataset)}/{_safe(c.name)}"
+        name, n = base, 1
+        while name.casefold() in taken:
+            n += 1
+            name = f"{base}_{n}"
+        taken.add(name.casefold())
+        names.append(name)
+    return names
 
 
 @functools.lru_cache(maxsize=2)
@@ -80,8 +98,9 @@ def rollout_clip(clip: EvalClip, settings: EvalSettings, spec: RobotSpec) -> Rol
     return simulate(ref, _controller(settings.policy), spec, settings.noise)
 
 
-def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
-    """Roll one clip out and measure it; writes its dump and video under `settings.out`. Returns its row."""
+def evaluate_clip(clip: EvalClip, settings: EvalSettings, out_name: str | None = None) -> dict:
+    """Roll one clip out and measure it; writes its dump and video under `settings.out` as `out_name`
+    (default: from `output_names`). Returns its row."""
     spec = g1(settings.robot_xml)
     r = rollout_clip(clip, settings, spec)
     b, rb = r.robot.bodies, r.ref.bodies
@@ -90,9 +109,9 @@ def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
     row = {"clip": clip.name, "dataset": clip.dataset, "clip_frames": r.clip_frames,
            **{k: getattr(m, k) for k in M.ClipMetrics.__dataclass_fields__}, "rollout": None, "video": None}
     if settings.out is not None:
-        rel = Path(_safe(clip.dataset)) / _safe(clip.name)
+        rel = out_name or output_names([clip])[0]
         if settings.dump:
-            path = settings.out / "rollouts" / rel.with_suffix(".npz")
+            path = settings.out / "rollouts" / f"{rel}.npz"
             ref = r.ref.replace(metadata={**r.ref.metadata, "eval": {
                 "policy": settings.policy, "clip": clip.name, "dataset": clip.dataset,
                 "clip_frames": r.clip_frames, "success": m.success, "failure_frame": m.failure_frame}})
@@ -102,7 +121,7 @@ def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
             from holodata.render import render_qpos
 
             first = max(0, r.robot.num_frames - int(round(settings.video_seconds * r.robot.fps)))
-            path = settings.out / "videos" / rel.with_suffix(".mp4")
+            path = settings.out / "videos" / f"{rel}.mp4"
             render_qpos(r.robot.qpos()[first:], r.robot.fps, path, spec, ghost_qpos=r.ref.qpos()[first:])
             row["video"] = str(path.relative_to(settings.out))
     return row
@@ -126,6 +145,7 @@ def evaluate(clips: Sequence[EvalClip], settings: EvalSettings, workers: int = 1
     """Evaluate `clips`, in `workers` spawned processes (1: in this process). A failing clip is recorded,
     never fatal. `on_done(clip)` is called as each finishes (progress bars)."""
     results: dict[int, dict] = {}
+    names = output_names(clips)
     errors: dict[int, str] = {}
 
     def record(i: int, fn: Callable[[], dict]) -> None:
@@ -138,12 +158,12 @@ def evaluate(clips: Sequence[EvalClip], settings: EvalSettings, workers: int = 1
 
     if workers <= 1 or len(clips) <= 1:
         for i, clip in enumerate(clips):
-            record(i, functools.partial(evaluate_clip, clip, settings))
+            record(i, functools.partial(evaluate_clip, clip, settings, names[i]))
     else:
         # spawn, not fork: the parent may hold torch/OpenMP threads, which a forked child would inherit broken.
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(min(workers, len(clips)), mp_context=ctx) as pool:
-            futures = {pool.submit(evaluate_clip, clip, settings): i for i, clip in enumerate(clips)}
+            futures = {pool.submit(evaluate_clip, clip, settings, names[i]): i for i, clip in enumerate(clips)}
             for fut in as_completed(futures):
                 record(futures[fut], fut.result)
     return EvalResult(rows=[results[i] for i in sorted(results)],
