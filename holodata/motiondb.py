@@ -37,8 +37,10 @@ CHUNK_FRAMES = 1024
 ROOT_ARRAYS = ("ref_dof_pos", "ref_root_pos", "ref_root_rot")
 BODY_ARRAYS = ("ref_dof_vel", "ref_global_translation", "ref_global_rotation_quat", "ref_global_velocity",
                "ref_global_angular_velocity")
-# The clip metadata key that names a clip's source dataset (e.g. "amass"), used for the source mix.
+# The clip metadata keys that name a clip's source dataset (e.g. "amass"), used for the source mix, and its
+# licence (the catalog's `source_dataset` and `licence` columns).
 SOURCE_KEY = "source_dataset"
+LICENCE_KEY = "licence"
 UNKNOWN_SOURCE = "unknown"
 DEFAULT_CACHE_BYTES = 32 << 20
 DEFAULT_MAX_OPEN_SHARDS = 16
@@ -65,6 +67,12 @@ class ClipInfo:
     @property
     def duration_s(self) -> float:
         return self.length / self.fps
+
+    @property
+    def licence(self) -> str | None:
+        """The clip's licence as its metadata states it (`holo run` and `holo demo` record it), else None."""
+        value = self.metadata.get(LICENCE_KEY)
+        return None if value is None else str(value)
 
 
 def read_manifest(db_dir: str | os.PathLike) -> dict:

@@ -165,12 +165,12 @@ def run_clip(job: ClipJob, config: PipelineConfig) -> ClipOutcome:
                                 "body_model": job.source.body_model},
                                [job.path], ("holodata.importer", "holodata.smpl", "holodata.bvh", "holodata.human"),
                                lambda p: _import(job, config, p), outcome)
-            _stage("retarget", robot_npz, {"config": _file_digest(config.retarget_config)}, [human_npz],
-                   ("holodata.retarget", "holodata.human", "holodata.contacts", "holodata.motion"),
-                   lambda p: _retarget(human_npz, config, p), outcome)
+            _stage("retarget", robot_npz, {"config": _file_digest(config.retarget_config), **_provenance(job)},
+                   [human_npz], ("holodata.retarget", "holodata.human", "holodata.contacts", "holodata.motion"),
+                   lambda p: _retarget(job, human_npz, config, p), outcome)
         else:
-            _stage("convert", robot_npz, {"format": job.source.format}, [job.path], ("holodata.convert",),
-                   lambda p: _convert(job, p), outcome)
+            _stage("convert", robot_npz, {"format": job.source.format, **_provenance(job)}, [job.path],
+                   ("holodata.convert",), lambda p: _convert(job, p), outcome)
         _stage("validate", out / "reports" / f"{job.clip_id}.validate.json", {"strict": config.strict_validate},
                [robot_npz], ("holodata.validate", "holodata.contacts"), lambda p: _validate(robot_npz, config, p),
                outcome)
@@ -189,19 +189,29 @@ def _import(job: ClipJob, config: PipelineConfig, out: Path) -> None:
                            fps=config.import_fps), out)
 
 
-def _retarget(human_npz: Path, config: PipelineConfig, out: Path) -> None:
+def _provenance(job: ClipJob) -> dict[str, str]:
+    """The source's dataset and licence, as every robot clip's metadata carries them: the database's
+    per-clip source (the report's hybrid mix, eval's per-dataset tables) comes from there."""
+    from holodata.motiondb import LICENCE_KEY, SOURCE_KEY
+
+    return {SOURCE_KEY: job.source.dataset_name, LICENCE_KEY: job.source.licence}
+
+
+def _retarget(job: ClipJob, human_npz: Path, config: PipelineConfig, out: Path) -> None:
     from holodata.holonpz import write_holomotion_npz
     from holodata.human import load_human
     from holodata.retarget import retarget
 
-    write_holomotion_npz(out, retarget(load_human(human_npz), config.retarget_config).motion)
+    motion = retarget(load_human(human_npz), config.retarget_config).motion
+    write_holomotion_npz(out, motion.replace(metadata={**motion.metadata, **_provenance(job)}))
 
 
 def _convert(job: ClipJob, out: Path) -> None:
     from holodata.convert import convert_file
     from holodata.holonpz import write_holomotion_npz
 
-    write_holomotion_npz(out, convert_file(job.path, fmt=job.source.format))
+    motion = convert_file(job.path, fmt=job.source.format)
+    write_holomotion_npz(out, motion.replace(metadata={**motion.metadata, **_provenance(job)}))
 
 
 def _validate(robot_npz: Path, config: PipelineConfig, out: Path) -> None:

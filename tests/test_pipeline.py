@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 from typer.testing import CliRunner
 
@@ -55,6 +56,34 @@ def test_a_changed_stage_parameter_reruns_only_what_depends_on_it(tmp_path):
     toml.write_text(toml.read_text().replace('out = "run"', 'out = "run"\nstrict_validate = true'))
     second = json.loads(runner.invoke(app, ["run", str(toml), "--json"]).stdout.strip().splitlines()[-1])
     assert second["clips"][0]["stages_run"] == ["validate"]
+
+
+def test_clips_in_the_database_carry_the_catalogs_source_and_licence_and_sample_by_source(tmp_path):
+    from holodata.demo import write_demo_amass
+    from holodata.motiondb import MotionDB
+
+    toml = tmp_path / "corpus.toml"
+    lines = ['out = "run"']
+    for name, dataset, licence in (("a", "AMASS", "AMASS licence (non-commercial research)"),
+                                   ("m", "MotionMillion", "unverified")):
+        write_demo_amass(tmp_path / name / f"{name}_walk.npz", seconds=2.0, stand_seconds=0.5)
+        lines += ["[[sources]]", f'name = "{name}"', f'dataset = "{dataset}"', f'licence = "{licence}"',
+                  f'paths = ["{tmp_path / name}"]']
+    toml.write_text("\n".join(lines) + "\n")
+    result = runner.invoke(app, ["run", str(toml), "--json"])
+    assert result.exit_code == 0, result.output
+    catalog = {r["clip_id"]: r for r in pq.read_table(tmp_path / "run" / "catalog.parquet").to_pylist()}
+    with MotionDB(tmp_path / "run" / "db") as db:
+        assert db.sources() == {"AMASS": 1, "MotionMillion": 1}
+        for clip in db.clips:
+            row = catalog[clip.motion_key]
+            assert (clip.source, clip.licence) == (row["source_dataset"], row["licence"])
+        amass = db.clip_info("a__a_walk").index
+        rng = np.random.default_rng(0)
+        only = db.sample_windows(64, 20, rng, bodies=False, source_weights={"AMASS": 1.0, "MotionMillion": 0.0})
+        assert (only["clip_index"] == amass).all()
+        mixed = db.sample_windows(400, 20, rng, bodies=False, source_weights={"AMASS": 0.2, "MotionMillion": 0.8})
+        assert 0.1 < (mixed["clip_index"] == amass).mean() < 0.3
 
 
 def test_bad_pipeline_files_are_refused(tmp_path):
