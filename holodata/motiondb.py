@@ -7,8 +7,10 @@ A database is a folder with `manifest.json` and `shards/holomotion_NNN.h5` in Ho
 (`ref_dof_vel`, `ref_global_translation`, ...). The manifest is authoritative, as in HoloMotion's loader,
 so a database built by either tool opens in the other.
 
-`MotionDB` opens shards read-only and lazily, keeps a few handles per process (reopened after a fork, so
-it is safe in data-loader workers) and bounds HDF5's chunk cache per handle. Everything it returns is w x y z.
+Opening a database checks every shard against the sha256 its manifest records (`holodata.integrity`: hashed
+once per file state, so a re-open is cheap) and refuses a damaged one. `MotionDB` opens shards read-only and
+lazily, keeps a few handles per process (reopened after a fork, so it is safe in data-loader workers) and
+bounds HDF5's chunk cache per handle. Everything it returns is w x y z.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 
 from holodata import rotations as rot
 from holodata.errors import HoloError
+from holodata.integrity import verify_shards
 from holodata.motion import BodyStates, Kinematics, RobotMotion
 from holodata.robot import RobotSpec, g1
 
@@ -144,6 +147,7 @@ class MotionDB:
         for f in self.shard_files:
             if not f.is_file():
                 raise HoloError(f, "shard listed in the manifest is missing")
+        verify_shards(self.path, self.manifest)
         self.array_names = tuple(self.manifest.get("array_names") or ROOT_ARRAYS)
         missing = [a for a in ROOT_ARRAYS if a not in self.array_names]
         if missing:

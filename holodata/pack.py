@@ -32,6 +32,7 @@ import numpy as np
 
 from holodata.errors import HoloError, atomic_write, sha256_file, write_text_atomic
 from holodata.holonpz import read_holomotion_npz
+from holodata.integrity import corruption_error, shard_problems
 from holodata.motiondb import (
     BODY_ARRAYS,
     CHUNK_FRAMES,
@@ -172,6 +173,9 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
               "with_bodies": with_bodies}
     old = read_manifest(db) if (db / MANIFEST).is_file() else None
     old_holo = (old or {}).get("holo")
+    # Shards whose bytes differ from the manifest's record: an append must not build on them, a rebuild
+    # writes them again instead of keeping them.
+    damaged = shard_problems(db, old) if old is not None else []
     if append and old is not None:
         if not old_holo:
             raise HoloError(db, "was not written by holo pack, so --append cannot extend it; "
@@ -179,6 +183,9 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
         if old_holo["params"] != params:
             raise HoloError(db, f"was packed with {_options_text(old_holo['params'])}; "
                             f"--append needs the same options")
+        if damaged:
+            raise corruption_error(damaged, "--append does not build on a damaged database: restore the shard, "
+                                            "or pack all its clips again without --append")
     if not append:
         old_holo = old_holo if old_holo and old_holo["params"] == params else None
 
@@ -203,7 +210,7 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
     record_rejects = {k: r for k, r in old_rejects.items() if append or k in inputs}
     # Clips packed without validation are not trusted by a validating rebuild (an append leaves them be).
     trusted = not validate or append or bool((old_holo or {}).get("validated"))
-    if old is not None and old_holo and record == known and trusted and _shards_present(db, old):
+    if old is not None and old_holo and record == known and trusted and not damaged and _shards_present(db, old):
         for key, inp in inputs.items():
             if key in old_rejects:
                 rejected[str(inp.path)] = Rejected(str(inp.path), old_rejects[key]["reason"])
@@ -248,7 +255,7 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
 
     shard_dir = db / SHARD_DIR
     shard_dir.mkdir(exist_ok=True)
-    existing = _existing_signatures(shard_dir)
+    existing = _existing_signatures(shard_dir, skip={p.name for p, _ in damaged})
     listed = {Path(s["file"]).name for s in (old or {}).get("hdf5_shards", [])}
     old_sha = {Path(s["file"]).name: s for s in (old or {}).get("hdf5_shards", []) if "sha256" in s}
     signatures = [_signature(params, source, g) for g in groups]
@@ -362,11 +369,12 @@ def _signature(params: dict, source: str | None, group: list[_Entry]) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
-def _existing_signatures(shard_dir: Path) -> dict[str, str]:
-    """signature → file name of every complete shard in the folder (unreadable ones are ignored)."""
+def _existing_signatures(shard_dir: Path, skip: set[str]) -> dict[str, str]:
+    """signature → file name of every complete shard in the folder but those in `skip` (unreadable ones are
+    ignored)."""
     out = {}
     for f in sorted(shard_dir.iterdir()):
-        if not _SHARD_RE.match(f.name):
+        if not _SHARD_RE.match(f.name) or f.name in skip:
             continue
         try:
             with h5py.File(f, "r") as h:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,8 @@ if (SHARED / "menagerie").is_dir():
     # No internet here: mujoco-menagerie must use the local copy instead of downloading.
     os.environ.setdefault("MENAGERIE_ROOT", str(SHARED / "menagerie"))
 os.environ.setdefault("MUJOCO_GL", "egl")
+# Shard-verification results (holodata.integrity) go to a folder of this test session, not ~/.cache/holo.
+os.environ.setdefault("HOLO_CACHE_DIR", tempfile.mkdtemp(prefix="holo-test-cache-"))
 
 requires_shared = pytest.mark.skipif(not SHARED_DATA.is_dir(),
                                      reason=f"real test data not found at {SHARED_DATA}")

@@ -1,0 +1,103 @@
+"""A damaged database is refused: one flipped byte in a shard, in a data chunk or the header, stops every
+command that opens it, with one line naming the shard, even when the file's mtime is set back."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.app import app
+from holodata import integrity
+from holodata.errors import HoloError
+from holodata.motiondb import MotionDB, read_manifest
+from holodata.npzio import load_npz
+from holodata.pack import pack
+from tests.test_db import synthetic_npz
+
+runner = CliRunner()
+
+
+def packed(tmp_path: Path, n: int = 2) -> tuple[list[Path], Path]:
+    clips = [synthetic_npz(tmp_path / "clips" / f"c{i}.npz", 200, i) for i in range(n + 1)]
+    db = tmp_path / "db"
+    pack(clips[:n], db, validate=False)
+    return clips, db
+
+
+def flip(shard: Path, where: str, keep_mtime: bool = False) -> None:
+    """Invert one byte of the shard: in its first data chunk, or in the HDF5 superblock (the file's header)."""
+    with h5py.File(shard, "r") as f:
+        chunk = f["ref_root_rot"].id.get_chunk_info(0)
+        offset = chunk.byte_offset + chunk.size // 2 if where == "chunk" else 20
+    st = shard.stat()
+    with open(shard, "r+b") as f:
+        f.seek(offset)
+        byte = f.read(1)
+        f.seek(offset)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    if keep_mtime:
+        os.utime(shard, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+def one_line(output: str) -> str:
+    lines = [ln for ln in output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in output, output
+    return lines[0]
+
+
+@pytest.mark.parametrize("where", ["chunk", "header"])
+def test_a_flipped_byte_is_refused_by_every_command_that_opens_the_database(where, tmp_path):
+    clips, db = packed(tmp_path)
+    MotionDB(db).close()  # intact: opens
+    shard = db / read_manifest(db)["hdf5_shards"][0]["file"]
+    flip(shard, where)
+    with pytest.raises(HoloError, match="shard is corrupted"):
+        MotionDB(db)
+    for args in (["eval", "--policy", "kinematic", "--motions", str(db), "--out", str(tmp_path / "eval")],
+                 ["train", "--db", str(db), "--out", str(tmp_path / "run"), "--iterations", "1"],
+                 ["pack", str(clips[-1]), "--out", str(db), "--append", "--no-validate"]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 1, (args[0], res.output)
+        line = one_line(res.output)
+        assert str(shard) in line and "corrupted" in line, (args[0], line)
+
+
+def test_a_re_open_is_cheap_and_a_restored_mtime_does_not_hide_an_edit(tmp_path, monkeypatch):
+    monkeypatch.setenv(integrity.CACHE_ENV, str(tmp_path / "cache"))
+    monkeypatch.setattr(integrity, "RACY_NS", 20_000_000)  # the shard's ctime need only be 20 ms old
+    _, db = packed(tmp_path)
+    time.sleep(0.05)
+    hashed = []
+    real = integrity.sha256_file
+    monkeypatch.setattr(integrity, "sha256_file", lambda p: hashed.append(p) or real(p))
+    MotionDB(db).close()
+    assert len(hashed) == 1 and integrity.cache_path().is_file()
+    integrity._verified.clear()  # as in a new process: only the cache file remembers
+    MotionDB(db).close()
+    assert len(hashed) == 1  # not hashed again
+    shard = db / read_manifest(db)["hdf5_shards"][0]["file"]
+    before = shard.stat()
+    flip(shard, "chunk", keep_mtime=True)
+    after = shard.stat()
+    assert (after.st_size, after.st_mtime_ns) == (before.st_size, before.st_mtime_ns)
+    with pytest.raises(HoloError, match="shard is corrupted"):
+        MotionDB(db)
+
+
+def test_a_rebuild_rewrites_a_damaged_shard(tmp_path):
+    clips, db = packed(tmp_path)
+    shard = db / read_manifest(db)["hdf5_shards"][0]["file"]
+    flip(shard, "chunk")
+    result = pack(clips[:2], db, validate=False)
+    assert not result.up_to_date and result.written
+    assert not shard.exists()  # written again under a new name, the damaged file removed
+    with MotionDB(db) as d:
+        for clip in clips[:2]:
+            np.testing.assert_array_equal(d.clip_arrays(clip.stem)["ref_dof_pos"], load_npz(clip)["ref_dof_pos"])
+
