@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -16,7 +18,9 @@ if (SHARED / "menagerie").is_dir():
     os.environ.setdefault("MENAGERIE_ROOT", str(SHARED / "menagerie"))
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Shard-verification results (holodata.integrity) go to a folder of this test session, not ~/.cache/holo.
-os.environ.setdefault("HOLO_CACHE_DIR", tempfile.mkdtemp(prefix="holo-test-cache-"))
+if "HOLO_CACHE_DIR" not in os.environ:
+    os.environ["HOLO_CACHE_DIR"] = tempfile.mkdtemp(prefix="holo-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["HOLO_CACHE_DIR"], ignore_errors=True)
 
 requires_shared = pytest.mark.skipif(not SHARED_DATA.is_dir(),
                                      reason=f"real test data not found at {SHARED_DATA}")
