@@ -7,6 +7,8 @@ import warnings
 
 import typer
 
+from cli.common import one_line_errors
+
 app = typer.Typer(
     name="holo",
     help="holo: motion data and training pipeline for whole-body tracking on the Unitree G1.\n\n"
@@ -34,6 +36,17 @@ COMMAND_MODULES = [
 
 for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app)
+
+
+def _guard(group: typer.Typer) -> None:
+    """Every command, in sub-groups too, ends a HoloError in one line (`cli.common.one_line_errors`)."""
+    for info in group.registered_commands:
+        info.callback = one_line_errors(info.callback)
+    for sub in group.registered_groups:
+        _guard(sub.typer_instance)
+
+
+_guard(app)
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 from collections.abc import Callable, Sequence
@@ -11,7 +12,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from holodata.errors import error_line  # noqa: F401 - re-exported for the commands
+from holodata.errors import HoloError, error_line  # noqa: F401 - error_line re-exported for the commands
 from holodata.inputs import expand_inputs  # noqa: F401
 from holodata.npzio import json_default
 
@@ -23,6 +24,24 @@ def fail(err: Exception, code: int = 1) -> None:
     """Print one line (no traceback) and exit non-zero."""
     console.print(f"[red]error:[/red] {escape(str(err))}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
+
+
+def one_line_errors(command: Callable) -> Callable:
+    """`command` with a HoloError, or an OSError about a file, that escapes it printed by `fail`: a full
+    disk or an unwritable output ends in one line naming the path, never a traceback."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except HoloError as e:
+            fail(e)
+        except OSError as e:
+            if e.filename is None:
+                raise
+            fail(HoloError(e.filename, e.strerror or str(e)))
+
+    return wrapper
 
 
 def progress(quiet: bool = False) -> Progress:

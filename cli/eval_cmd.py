@@ -11,7 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from cli.common import console, fail, print_json, progress, stdout
-from holodata.errors import HoloError
+from holodata.errors import HoloError, writable_dir
 
 
 def _fmt(value, digits: int) -> str:
@@ -59,9 +59,10 @@ def eval_(
     """
     from holotrain.evaluation.clips import ClipSelection, find_clips, suite_clips
     from holotrain.evaluation.controllers import BASELINES, make_controller
-    from holotrain.evaluation.runner import EvalSettings, evaluate, write_outputs
+    from holotrain.evaluation.runner import EvalSettings, evaluate, render_videos, write_outputs
 
     try:
+        writable_dir(out)
         if suite is not None:
             selection = suite_clips(suite, motions, catalogs)
         elif motions is not None:
@@ -83,6 +84,12 @@ def eval_(
         task = bar.add_task("eval", total=len(clips))
         result = evaluate(clips, settings, workers=workers, on_done=lambda _: bar.advance(task))
     summary = write_outputs(result, settings, out, selection.missing)
+    with progress(json_out or not result.videos) as bar:
+        task = bar.add_task("videos", total=len(result.videos))
+        skipped = render_videos(result, settings, out, workers=workers, on_done=lambda _: bar.advance(task))
+    if skipped:
+        console.print(f"[yellow]warning:[/yellow] videos skipped: {escape(skipped)}", highlight=False,
+                      soft_wrap=True)
     if json_out:
         print_json(summary)
     else:

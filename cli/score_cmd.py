@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from cli.common import console, expand_inputs, fail, print_json, run_batch, stdout
-from holodata.errors import HoloError, atomic_write
+from holodata.errors import HoloError, atomic_write, make_dir, writable_dir, writable_file
 from holodata.robot import g1
 from holodata.score import ScoreConfig, Scorer
 
@@ -38,6 +38,10 @@ def score(
     files = expand_inputs(npz, (".npz",))
     if not files:
         fail(HoloError(None, "no input files"))
+    if out is not None:
+        writable_file(out)
+    if plots is not None:
+        writable_dir(plots)
     results = run_batch(files, scorer.score_file, "score", quiet=json_out)
     rows = [r.as_dict() if r is not None else
             {"file": str(f), "decision": "error", "reasons": [e], "score": math.nan} for f, r, e in results]
@@ -80,7 +84,7 @@ def write_histograms(rows: list[dict], config: ScoreConfig, folder: Path) -> lis
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folder.mkdir(parents=True, exist_ok=True)
+    make_dir(folder)
     thresholds = config.thresholds()
     written = []
     for name in ["score", *_score_columns(rows)]:

@@ -10,6 +10,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from cli.common import console, expand_inputs, print_json, run_batch, stdout
+from holodata import offscreen
+from holodata.errors import writable_file
 from holodata.holonpz import read_holomotion_npz
 from holodata.robot import g1
 from holodata.validate import ValidateConfig, Validator
@@ -19,7 +21,7 @@ def validate(
     npz: list[str] = typer.Argument(..., help="HoloMotion NPZ files, globs or folders."),
     strict: bool = typer.Option(False, "--strict", help="Treat warnings as errors."),
     render: Path = typer.Option(None, "--render", help="Write an offscreen MP4 (one clip: this path; "
-                                "several: <stem>_<clip>.mp4). Needs MUJOCO_GL=egl without a display."),
+                                "several: <stem>_<clip>.mp4). Uses EGL or OSMesa without a display."),
     render_seconds: float = typer.Option(10.0, "--render-seconds", help="Render at most this much of each clip."),
     robot_xml: str = typer.Option(None, "--robot-xml", help="G1 MJCF instead of mujoco-menagerie's."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON list of per-clip reports."),
@@ -29,6 +31,8 @@ def validate(
 
     Example: holo validate out/clips --json
     """
+    if render is not None:
+        writable_file(render)
     spec = g1(robot_xml)
     validator = Validator(spec, dataclasses.replace(ValidateConfig(), strict=strict))
     files = expand_inputs(npz, (".npz",))
@@ -46,15 +50,21 @@ def validate(
 
 
 def _render_all(files, reports, render: Path, seconds: float, spec) -> None:
+    """A video of each clip that passed, once the checks are done; without a working OpenGL backend, one
+    warning and no videos."""
     from holodata.render import render_qpos
 
+    backend, why = offscreen.choose()
+    if backend is None:
+        console.print(f"[yellow]warning:[/yellow] videos skipped: {escape(why)}", highlight=False, soft_wrap=True)
+        return
     for f, rep in zip(files, reports, strict=True):
         if not rep["ok"]:
             continue
         motion = read_holomotion_npz(f, spec)
         n = min(motion.num_frames, int(seconds * motion.fps))
         out = render if len(files) == 1 else render.with_name(f"{render.stem}_{Path(f).stem}{render.suffix}")
-        rep["video"] = str(render_qpos(motion.qpos()[:n], motion.fps, out, spec))
+        rep["video"] = str(render_qpos(motion.qpos()[:n], motion.fps, out, spec, backend=backend))
 
 
 def _print_table(reports) -> None:

@@ -7,6 +7,8 @@ Interrupting a pack never damages the database that was there before, and rerunn
   signature it would write again instead of rewriting it;
 * new shards never take a file name that the current manifest still lists, so the old database stays whole
   until the new `manifest.json` replaces it, atomically and last; files no manifest lists are then removed;
+* a shard is built in memory and written in one plain write, so a disk that fills is a clean error naming
+  it (HDF5 writing to a file cannot recover from a failed write: releasing its handles then crashes);
 * the output is a function of the inputs and options only (sorted clips, no timestamps, deterministic HDF5
   bytes), so a rerun over a complete database writes nothing and an interrupted-then-resumed pack ends with
   the same bytes as an uninterrupted one.
@@ -30,7 +32,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from holodata.errors import HoloError, atomic_write, sha256_file, write_text_atomic
+from holodata.errors import HoloError, atomic_write, make_dir, sha256_file, write_error, write_text_atomic
 from holodata.holonpz import read_holomotion_npz
 from holodata.motiondb import (
     BODY_ARRAYS,
@@ -159,7 +161,7 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
         raise HoloError(db, "output exists and is not a folder")
     if not npz_paths:
         raise HoloError(None, "no input clips given")
-    db.mkdir(parents=True, exist_ok=True)
+    make_dir(db)
     with _lock(db):
         return _pack_locked([Path(p) for p in npz_paths], db, shard_bytes, compression, with_bodies, append,
                             validate, source, spec, progress or (lambda *a: None))
@@ -247,7 +249,7 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
     groups = _group(entries, shard_bytes, bytes_per_frame)
 
     shard_dir = db / SHARD_DIR
-    shard_dir.mkdir(exist_ok=True)
+    make_dir(shard_dir)
     existing = _existing_signatures(shard_dir)
     listed = {Path(s["file"]).name for s in (old or {}).get("hdf5_shards", [])}
     old_sha = {Path(s["file"]).name: s for s in (old or {}).get("hdf5_shards", []) if "sha256" in s}
@@ -384,7 +386,9 @@ def _write_shard(path: Path, group: list[_Entry], signature: str, params: dict, 
     comp = params["compression"]
     total = sum(e.length for e in group)
     with atomic_write(path) as tmp:
-        with h5py.File(tmp, "w") as f:
+        # Built in memory, then written in one go: HDF5 cannot recover from a write that fails part-way (on a
+        # full disk its handles crash the process when released), while a plain write fails cleanly.
+        with h5py.File(tmp, "w", driver="core", backing_store=False) as f:
             f.attrs["holo_signature"] = signature
             f.attrs["holo_format"] = PACK_FORMAT
             ds = {}
@@ -413,6 +417,9 @@ def _write_shard(path: Path, group: list[_Entry], signature: str, params: dict, 
             ids = np.asarray([e.motion_key_id for e in group], dtype=np.int64)
             g.create_dataset("motion_key_id", data=ids)
             g.create_dataset("metadata_json", data=np.asarray(metas, dtype=h5py.string_dtype("utf-8")))
+            f.flush()
+            image = f.id.get_file_image()
+        tmp.write_bytes(image)
         _readable(tmp)
 
 
@@ -507,7 +514,11 @@ def _options_text(params: dict) -> str:
 @contextlib.contextmanager
 def _lock(db: Path) -> Iterator[None]:
     """One writer per database: a second concurrent pack would delete the first one's temporaries."""
-    with open(db / LOCK_FILE, "w") as f:
+    try:
+        f = open(db / LOCK_FILE, "w")
+    except OSError as e:
+        raise write_error(db, e) from None
+    with f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:

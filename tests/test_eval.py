@@ -23,7 +23,7 @@ from holodata.robot import g1
 from holotrain.config import PolicyConfig
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, find_clips, suite_clips
-from holotrain.evaluation.runner import EvalSettings, evaluate, evaluate_clip
+from holotrain.evaluation.runner import EvalSettings, evaluate, evaluate_clip, render_videos, write_outputs
 from holotrain.export import export_onnx
 from holotrain.policy import Policy, save_policy
 from tests.conftest import SHARED_DATA, requires_shared
@@ -77,7 +77,13 @@ def test_kinematic_baseline_has_zero_error_and_full_success_through_the_cli(clip
 
 def test_pd_replay_on_the_walking_clip_falls_with_finite_metrics_dump_and_video(clips, tmp_path):
     clip = find_clips(clips / "walk")[0]
-    row = evaluate_clip(clip, EvalSettings("pd-replay", out=tmp_path, video_seconds=0.2))
+    settings = EvalSettings("pd-replay", out=tmp_path, video_seconds=0.2)
+    result = evaluate([clip], settings)
+    row = result.rows[0]
+    assert row["video"] is None and [v.path for _, v in result.videos] == ["videos/walk/walk1_subject1.mp4"]
+    write_outputs(result, settings, tmp_path)
+    assert render_videos(result, settings, tmp_path) is None  # a backend works here (conftest: MUJOCO_GL=egl)
+    assert pq.read_table(tmp_path / "clips.parquet").column("video").to_pylist() == [row["video"]]
     # The peers' PD gains cannot hold a walking G1 up without a policy: it falls within seconds.
     assert not row["success"] and 0 < row["failure_frame"] < 500
     assert row["frames"] == row["failure_frame"] + 1 < row["clip_frames"]

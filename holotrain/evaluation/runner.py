@@ -4,10 +4,12 @@ Output folder:
     clips.parquet, clips.csv        one row per clip (`report.CLIP_SCHEMA`)
     datasets.parquet, datasets.csv  per-dataset means and the macro-average row `macro`
     summary.json                    the policy, the macro-average, missing datasets and failed clips
+                                    (written last: its presence marks a complete set of tables)
     plots/<metric>.png              a bar chart per metric across datasets
     rollouts/<dataset>/<clip>.npz   HoloMotion NPZ: `ref_*` of the reference and `robot_*` of the robot,
                                     frame-aligned over the evaluated frames
-    videos/<dataset>/<clip>.mp4     robot with the reference as a ghost (failures, or all, or none)
+    videos/<dataset>/<clip>.mp4     robot with the reference as a ghost (failures, or all, or none), rendered
+                                    after the tables are written, so that no rendering problem costs metrics
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from holodata import offscreen
 from holodata.errors import error_line, write_text_atomic
 from holodata.holonpz import motion_arrays, write_holomotion_npz
 from holodata.robot import RobotSpec, g1
@@ -75,8 +80,24 @@ def rollout_clip(clip: EvalClip, settings: EvalSettings, spec: RobotSpec) -> Rol
     return simulate(ref, _controller(settings.policy), spec, settings.noise)
 
 
+@dataclass(frozen=True)
+class Video:
+    """A video still to render: the last `video_seconds` of a rollout, (T, 36) qpos of the robot and of the
+    reference (its ghost) at `fps`; `path` is relative to the output folder."""
+
+    path: str
+    robot_qpos: np.ndarray
+    ref_qpos: np.ndarray
+    fps: float
+
+
 def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
-    """Roll one clip out and measure it; writes its dump and video under `settings.out`. Returns its row."""
+    """Roll one clip out and measure it; writes its dump under `settings.out`. Returns its row."""
+    return _evaluate_clip(clip, settings)[0]
+
+
+def _evaluate_clip(clip: EvalClip, settings: EvalSettings) -> tuple[dict, Video | None]:
+    """The clip's row, and the video it should get (rendered later, by `render_videos`)."""
     start = time.perf_counter()
     spec = g1(settings.robot_xml)
     r = rollout_clip(clip, settings, spec)
@@ -85,6 +106,7 @@ def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
                        r.ref.dof_pos, r.clip_frames)
     row = {"clip": clip.name, "dataset": clip.dataset, "clip_frames": r.clip_frames,
            **{k: getattr(m, k) for k in M.ClipMetrics.__dataclass_fields__}, "rollout": None, "video": None}
+    video = None
     if settings.out is not None:
         rel = Path(_safe(clip.dataset)) / _safe(clip.name)
         if settings.dump:
@@ -95,56 +117,91 @@ def evaluate_clip(clip: EvalClip, settings: EvalSettings) -> dict:
             write_holomotion_npz(path, ref, spec, extra=motion_arrays(r.robot, spec, prefix="robot"))
             row["rollout"] = str(path.relative_to(settings.out))
         if settings.render == "all" or (settings.render == "failures" and not m.success):
-            from holodata.render import render_qpos
-
             first = max(0, r.robot.num_frames - int(round(settings.video_seconds * r.robot.fps)))
-            path = settings.out / "videos" / rel.with_suffix(".mp4")
-            render_qpos(r.robot.qpos()[first:], r.robot.fps, path, spec, ghost_qpos=r.ref.qpos()[first:])
-            row["video"] = str(path.relative_to(settings.out))
+            video = Video(str(Path("videos") / rel.with_suffix(".mp4")), r.robot.qpos()[first:],
+                          r.ref.qpos()[first:], r.robot.fps)
     row["seconds"] = time.perf_counter() - start
-    return row
+    return row, video
 
 
 @dataclass(frozen=True)
 class EvalResult:
     """rows: one per evaluated clip, in the order of the clips given · errors: (clip id, one-line error) of
-    clips that could not be evaluated."""
+    clips that could not be evaluated · videos: (index into rows, video) still to render."""
 
     rows: list[dict]
     errors: list[tuple[str, str]]
+    videos: tuple[tuple[int, Video], ...] = ()
 
     @property
     def datasets(self) -> list[dict]:
         return report.dataset_rows(self.rows)
 
 
+def _run_all(fn: Callable, jobs: Sequence[tuple], workers: int,
+             on_done: Callable[[int], None] | None = None) -> list[tuple[object, Exception | None]]:
+    """`fn(*job)` for every job, in `workers` spawned processes (1: in this process); per job, in order,
+    (result, None) or (None, the exception). `on_done(i)` is called as job i finishes (progress bars)."""
+    out: list = [None] * len(jobs)
+
+    def record(i: int, call: Callable[[], object]) -> None:
+        try:
+            out[i] = (call(), None)
+        except Exception as e:  # one bad job must not stop the others
+            out[i] = (None, e)
+        if on_done is not None:
+            on_done(i)
+
+    if workers <= 1 or len(jobs) <= 1:
+        for i, job in enumerate(jobs):
+            record(i, functools.partial(fn, *job))
+    else:
+        # spawn, not fork: the parent may hold torch/OpenMP threads, which a forked child would inherit broken.
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx) as pool:
+            futures = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
+            for fut in as_completed(futures):
+                record(futures[fut], fut.result)
+    return out
+
+
 def evaluate(clips: Sequence[EvalClip], settings: EvalSettings, workers: int = 1,
              on_done: Callable[[EvalClip], None] | None = None) -> EvalResult:
     """Evaluate `clips`, in `workers` spawned processes (1: in this process). A failing clip is recorded,
     never fatal. `on_done(clip)` is called as each finishes (progress bars)."""
-    results: dict[int, dict] = {}
-    errors: dict[int, str] = {}
+    done = _run_all(_evaluate_clip, [(clip, settings) for clip in clips], workers,
+                    None if on_done is None else lambda i: on_done(clips[i]))
+    kept = [result for result, error in done if error is None]
+    return EvalResult(rows=[row for row, _ in kept],
+                      errors=[(clip.id, error_line(error)) for clip, (_, error) in zip(clips, done, strict=True)
+                              if error is not None],
+                      videos=tuple((k, video) for k, (_, video) in enumerate(kept) if video is not None))
 
-    def record(i: int, fn: Callable[[], dict]) -> None:
-        try:
-            results[i] = fn()
-        except Exception as e:  # one bad clip must not stop the evaluation
-            errors[i] = error_line(e)
-        if on_done is not None:
-            on_done(clips[i])
 
-    if workers <= 1 or len(clips) <= 1:
-        for i, clip in enumerate(clips):
-            record(i, functools.partial(evaluate_clip, clip, settings))
-    else:
-        # spawn, not fork: the parent may hold torch/OpenMP threads, which a forked child would inherit broken.
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(clips)), mp_context=ctx) as pool:
-            futures = {pool.submit(evaluate_clip, clip, settings): i for i, clip in enumerate(clips)}
-            for fut in as_completed(futures):
-                record(futures[fut], fut.result)
-    return EvalResult(rows=[results[i] for i in sorted(results)],
-                      errors=[(clips[i].id, errors[i]) for i in sorted(errors)])
+def _render_video(path: Path, video: Video, backend: str, robot_xml: str | None) -> None:
+    from holodata.render import render_qpos
+
+    render_qpos(video.robot_qpos, video.fps, path, g1(robot_xml), ghost_qpos=video.ref_qpos, backend=backend)
+
+
+def render_videos(result: EvalResult, settings: EvalSettings, out: str | os.PathLike, workers: int = 1,
+                  on_done: Callable[[int], None] | None = None) -> str | None:
+    """Render `result.videos` under `out` and record them in its rows and `clips.*`; call it after
+    `write_outputs`. Returns None, or why no video could be rendered here (no working OpenGL backend)."""
+    if not result.videos:
+        return None
+    backend, why = offscreen.choose()
+    if backend is None:
+        return why
+    out = Path(out)
+    done = _run_all(_render_video, [(out / v.path, v, backend, settings.robot_xml) for _, v in result.videos],
+                    workers, on_done)
+    for (k, video), (_, error) in zip(result.videos, done, strict=True):
+        if error is not None:
+            raise error  # an output that cannot be written, such as a full disk: no use going on
+        result.rows[k]["video"] = video.path
+    report.write_table(report.clip_table(result.rows), out, "clips")
+    return None
 
 
 def write_outputs(result: EvalResult, settings: EvalSettings, out: str | os.PathLike,
@@ -152,6 +209,8 @@ def write_outputs(result: EvalResult, settings: EvalSettings, out: str | os.Path
     """The tables, the plots and summary.json in `out`; `missing` lists (dataset, why) of suite datasets
     without local clips. Returns the summary."""
     out = Path(out)
+    # Whatever summary an earlier run left would otherwise vouch for tables this run may fail to finish.
+    (out / "summary.json").unlink(missing_ok=True)
     report.write_table(report.clip_table(result.rows), out, "clips")
     datasets = result.datasets
     report.write_table(report.dataset_table(datasets), out, "datasets")
