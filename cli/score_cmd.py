@@ -9,9 +9,9 @@ import typer
 from rich.table import Table
 
 from cli.common import console, expand_inputs, fail, print_json, run_batch, stdout
-from holodata.errors import HoloError, atomic_write, make_dir, writable_dir, writable_file
+from holodata.errors import HoloError, atomic_write, writable_dir, writable_file
 from holodata.robot import g1
-from holodata.score import ScoreConfig, Scorer
+from holodata.score import UNITS, ScoreConfig, Scorer
 
 _COLOUR = {"accept": "green", "warn": "yellow", "reject": "red", "error": "red"}
 
@@ -78,34 +78,18 @@ def write_parquet(rows: list[dict], path: Path) -> Path:
 
 
 def write_histograms(rows: list[dict], config: ScoreConfig, folder: Path) -> list[Path]:
-    """One PNG per score across the set: the values' histogram with warn and reject thresholds drawn."""
-    import matplotlib
+    """One PNG per score across the set (`holodata.plots.histogram`), warn and reject thresholds drawn."""
+    from holodata.plots import histogram, save_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    make_dir(folder)
     thresholds = config.thresholds()
+    names = [Path(r["file"]).stem for r in rows]
     written = []
     for name in ["score", *_score_columns(rows)]:
-        values = [r[name] for r in rows if isinstance(r.get(name), float) and math.isfinite(r[name])]
-        if not values:
-            continue
-        fig, ax = plt.subplots(figsize=(5, 3.2))
-        ax.hist(values, bins=min(30, max(5, len(values))), color="#4c72b0")
-        for value, label, colour in zip(thresholds.get(name, ()), ("warn", "reject"), ("#dd8452", "#c44e52"),
-                                        strict=False):
-            ax.axvline(value, color=colour, linestyle="--", label=f"{label} {value:g}")
-        if name in thresholds:
-            ax.legend(fontsize=8)
-        ax.set_title(name)
-        ax.set_ylabel("clips")
-        fig.tight_layout()
-        path = folder / f"{name}.png"
-        with atomic_write(path) as tmp:
-            fig.savefig(tmp, dpi=90, format="png")
-        plt.close(fig)
-        written.append(path)
+        values = [r[name] if isinstance(r.get(name), float) else math.nan for r in rows]
+        if any(math.isfinite(v) for v in values):
+            lines = list(zip(("warn", "reject"), thresholds.get(name, ()), strict=False))
+            written.append(save_png(histogram(values, names, name, UNITS.get(name, ""), lines),
+                                    folder / f"{name}.png"))
     return written
 
 

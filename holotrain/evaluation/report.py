@@ -104,27 +104,9 @@ def write_table(table: pa.Table, out_dir: str | os.PathLike, stem: str) -> tuple
 
 def plot_metrics(datasets: list[dict], out_dir: str | os.PathLike, title: str) -> list[Path]:
     """One bar chart PNG per metric: a bar per dataset and the macro-average in its own colour."""
-    import matplotlib
+    from holodata.plots import bar_chart, save_png
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir = Path(out_dir)
     names = [d["dataset"] for d in datasets]
     colours = ["tab:orange" if n == MACRO else "tab:blue" for n in names]
-    paths = []
-    for key, label in METRICS:
-        values = [d[key] for d in datasets]
-        fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(names) + 2.0), 3.2), dpi=100)
-        bars = ax.bar(names, [0.0 if math.isnan(v) else v for v in values], color=colours)
-        ax.bar_label(bars, labels=["n/a" if math.isnan(v) else f"{v:.4g}" for v in values], fontsize=8)
-        ax.set_ylabel(label)
-        ax.set_title(f"{title}: {label}", fontsize=10)
-        ax.tick_params(axis="x", labelrotation=30)
-        fig.tight_layout()
-        path = out_dir / f"{key}.png"
-        with atomic_write(path) as tmp:
-            fig.savefig(tmp, format="png")
-        plt.close(fig)
-        paths.append(path)
-    return paths
+    return [save_png(bar_chart(names, [d[key] for d in datasets], colours, f"{title}: {label}", label),
+                     Path(out_dir) / f"{key}.png") for key, label in METRICS]
