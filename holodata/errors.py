@@ -26,6 +26,11 @@ class HoloError(Exception):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path else problem)
 
+    def __reduce__(self):
+        # Rebuilt from (path, problem), so that one raised in a worker process reaches the parent intact
+        # (the default pickles the message alone, fails to unpickle and breaks the whole process pool).
+        return type(self), (self.path, self.problem)
+
 
 class HoloWarning(UserWarning):
     """Input that was repaired or is suspicious but usable (e.g. renormalised quaternions)."""

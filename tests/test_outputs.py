@@ -4,14 +4,17 @@ file; the pack shard, which HDF5 writes, closes cleanly instead of crashing the 
 
 from __future__ import annotations
 
+import multiprocessing
 import subprocess
 import warnings
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
+from holodata.errors import HoloError, write_text_atomic
 from holodata.holonpz import write_holomotion_npz
 from holodata.human import save_human, trim
 from holodata.importer import import_file
@@ -69,6 +72,15 @@ def commands(clip, out) -> dict[str, list]:
         "eval": ["eval", "--policy", "kinematic", "--motions", clip, "--out", out / "eval"],
         "validate --render": ["validate", clip, "--render", out / "clip.mp4"],
     }
+
+
+def test_an_output_error_raised_in_a_worker_process_reaches_the_parent(tmp_path):
+    blocker = tmp_path / "blocker"
+    blocker.write_text("not a folder\n")
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with pytest.raises(HoloError) as caught:
+            pool.submit(write_text_atomic, blocker / "out.txt", "x").result()
+    assert str(caught.value) == f"{blocker}: is a file, not a folder" and caught.value.path == str(blocker)
 
 
 @pytest.mark.parametrize("command", ["score", "score --plots", "pack", "eval", "validate --render"])
