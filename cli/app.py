@@ -7,6 +7,8 @@ import warnings
 
 import typer
 
+from holodata.errors import one_line_warning
+
 app = typer.Typer(
     name="holo",
     help="holo: motion data and training pipeline for whole-body tracking on the Unitree G1.\n\n"
@@ -36,13 +38,9 @@ for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app)
 
 
-def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
-    return f"warning: {message}\n"
-
-
 def main() -> None:
     # Users get warnings as one line, without the source line Python prints by default.
-    warnings.formatwarning = _one_line_warning
+    warnings.formatwarning = one_line_warning
     app()
 
 

@@ -11,9 +11,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from holodata.errors import error_line  # noqa: F401 - re-exported for the commands
 from holodata.inputs import expand_inputs  # noqa: F401
 from holodata.npzio import json_default
+from holodata.workers import run_jobs
 
 console = Console(stderr=True)  # progress, messages, errors
 stdout = Console()  # tables that are the command's output
@@ -45,16 +45,10 @@ def run_batch(items: Sequence, fn: Callable, description: str, quiet: bool = Fal
 
     Returns (item, result, error_line_or_None) per item, in order.
     """
-    results = []
     with progress(quiet) as bar:
         task = bar.add_task(description, total=len(items))
-        for item in items:
-            try:
-                results.append((item, fn(item), None))
-            except Exception as e:  # one bad clip must not stop the batch
-                results.append((item, None, error_line(e)))
-            bar.advance(task)
-    return results
+        done = run_jobs(fn, items, on_done=lambda *_: bar.advance(task))
+    return [(item, result, error) for item, (result, error) in zip(items, done, strict=True)]
 
 
 def print_json(obj) -> None:

@@ -2,28 +2,19 @@
 
 from __future__ import annotations
 
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import functools
 from pathlib import Path
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, error_line, expand_inputs, print_json, progress, stdout
+from cli.common import console, expand_inputs, print_json, progress, stdout
 from holodata.retarget import retarget_file
+from holodata.workers import run_jobs
 
 JSON_KEYS = ("file", "ok", "skipped", "frames", "seconds", "frames_per_s", "ik_frames_per_s", "mean_err_mm",
              "max_err_mm", "limit_violations", "max_penetration_m", "self_collision_frames", "out", "error")
-
-
-def _job(args: tuple) -> dict:
-    """One clip in a worker process; a failure becomes a row, never an exception across the pool."""
-    src, out, config, robot_xml, resume = args
-    try:
-        return retarget_file(src, out, config, robot_xml, resume)
-    except Exception as e:  # one bad clip must not stop the batch
-        return {"file": str(src), "ok": False, "error": error_line(e)}
 
 
 def retarget(
@@ -54,20 +45,13 @@ def retarget(
             rows[i] = {"file": str(f), "ok": False,
                        "error": f"{f}: output {f.stem}.npz would overwrite that of {first[f.stem]}"}
     todo = [i for i, r in enumerate(rows) if r is None]
-    jobs = {i: (str(files[i]), str(out), str(config) if config else None, robot_xml, not force) for i in todo}
+    one = functools.partial(retarget_file, out_dir=str(out), config=str(config) if config else None,
+                            robot_xml=robot_xml, resume=not force)
     with progress(quiet=json_out) as bar:
-        task = bar.add_task("retarget", total=len(jobs))
-        if workers == 1 or len(jobs) <= 1:
-            for i, job in jobs.items():
-                rows[i] = _job(job)
-                bar.advance(task)
-        else:
-            # spawn: MuJoCo and the BLAS pool are not fork-safe once initialised in the parent.
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-                futures = {pool.submit(_job, job): i for i, job in jobs.items()}
-                for fut in as_completed(futures):
-                    rows[futures[fut]] = fut.result()
-                    bar.advance(task)
+        task = bar.add_task("retarget", total=len(todo))
+        done = run_jobs(one, [str(files[i]) for i in todo], workers, on_done=lambda *_: bar.advance(task))
+    for i, (row, error) in zip(todo, done, strict=True):
+        rows[i] = row or {"file": str(files[i]), "ok": False, "error": error}
     rows = [{k: r[k] for k in JSON_KEYS if k in r} for r in rows]
     if json_out:
         print_json(rows)

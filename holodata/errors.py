@@ -27,6 +27,11 @@ class HoloWarning(UserWarning):
     """Input that was repaired or is suspicious but usable (e.g. renormalised quaternions)."""
 
 
+def one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
+    """A `warnings.formatwarning` for users: one line, without the source line Python adds by default."""
+    return f"warning: {message}\n"
+
+
 def error_line(err: BaseException) -> str:
     """The one-line message recorded for a failed clip in a batch."""
     if isinstance(err, HoloError):

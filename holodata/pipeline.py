@@ -21,7 +21,6 @@ import functools
 import json
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -30,6 +29,7 @@ from holodata.errors import HoloError, error_line, sha256_file, write_text_atomi
 from holodata.inputs import expand_inputs
 from holodata.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
 from holodata.tomlfile import read_toml
+from holodata.workers import run_jobs
 
 ROBOT_SUFFIXES = (".csv", ".pkl")
 HUMAN_SUFFIXES = (".bvh",)
@@ -261,18 +261,15 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
     if not jobs:
         raise HoloError(None, "the pipeline's sources hold no input files")
     config.out.mkdir(parents=True, exist_ok=True)
-    outcomes: list[ClipOutcome] = []
-    if config.workers > 1:
-        with ProcessPoolExecutor(config.workers) as pool:
-            for outcome in pool.map(run_clip, jobs, [config] * len(jobs)):
-                outcomes.append(outcome)
-                if on_clip:
-                    on_clip(outcome)
-    else:
-        for job in jobs:
-            outcomes.append(run_clip(job, config))
-            if on_clip:
-                on_clip(outcomes[-1])
+
+    def outcome(i: int, result: ClipOutcome | None, error: str | None) -> ClipOutcome:
+        # run_clip records its own failures; an error here is a worker that died (e.g. killed for memory).
+        job = jobs[i]
+        return result or ClipOutcome(job.clip_id, job.source.dataset_name, str(job.path), ok=False, error=error)
+
+    done = run_jobs(functools.partial(run_clip, config=config), jobs, config.workers,
+                    on_done=None if on_clip is None else lambda i, r, e: on_clip(outcome(i, r, e)))
+    outcomes = [outcome(i, r, e) for i, (r, e) in enumerate(done)]
     packable, not_packed = _packable(outcomes, config)
     db = config.out / "db"
     shards: dict[str, tuple[str, str]] = {}

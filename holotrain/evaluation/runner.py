@@ -14,18 +14,17 @@ from __future__ import annotations
 
 import functools
 import json
-import multiprocessing
 import os
 import re
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from holodata.errors import error_line, write_text_atomic
+from holodata.errors import write_text_atomic
 from holodata.holonpz import motion_arrays, write_holomotion_npz
 from holodata.robot import RobotSpec, g1
+from holodata.workers import run_jobs
 from holotrain import metrics as M
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, load_clip
@@ -122,29 +121,10 @@ def evaluate(clips: Sequence[EvalClip], settings: EvalSettings, workers: int = 1
              on_done: Callable[[EvalClip], None] | None = None) -> EvalResult:
     """Evaluate `clips`, in `workers` spawned processes (1: in this process). A failing clip is recorded,
     never fatal. `on_done(clip)` is called as each finishes (progress bars)."""
-    results: dict[int, dict] = {}
-    errors: dict[int, str] = {}
-
-    def record(i: int, fn: Callable[[], dict]) -> None:
-        try:
-            results[i] = fn()
-        except Exception as e:  # one bad clip must not stop the evaluation
-            errors[i] = error_line(e)
-        if on_done is not None:
-            on_done(clips[i])
-
-    if workers <= 1 or len(clips) <= 1:
-        for i, clip in enumerate(clips):
-            record(i, functools.partial(evaluate_clip, clip, settings))
-    else:
-        # spawn, not fork: the parent may hold torch/OpenMP threads, which a forked child would inherit broken.
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(clips)), mp_context=ctx) as pool:
-            futures = {pool.submit(evaluate_clip, clip, settings): i for i, clip in enumerate(clips)}
-            for fut in as_completed(futures):
-                record(futures[fut], fut.result)
-    return EvalResult(rows=[results[i] for i in sorted(results)],
-                      errors=[(clips[i].id, errors[i]) for i in sorted(errors)])
+    done = run_jobs(functools.partial(evaluate_clip, settings=settings), clips, workers,
+                    on_done=None if on_done is None else lambda i, row, error: on_done(clips[i]))
+    return EvalResult(rows=[row for row, _ in done if row is not None],
+                      errors=[(clip.id, error) for clip, (_, error) in zip(clips, done, strict=True) if error])
 
 
 def write_outputs(result: EvalResult, settings: EvalSettings, out: str | os.PathLike,
