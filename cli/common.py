@@ -15,13 +15,16 @@ from holodata.inputs import expand_inputs  # noqa: F401
 from holodata.npzio import json_default
 from holodata.workers import run_jobs
 
-console = Console(stderr=True)  # progress, messages, errors
+# Progress, messages and errors. soft_wrap: a message is never broken into lines at the terminal's (or, piped,
+# rich's default 80) width, so that an error stays one line that scripts and `grep` can read.
+console = Console(stderr=True, soft_wrap=True)
 stdout = Console()  # tables that are the command's output
 
 
 def fail(err: Exception, code: int = 1) -> None:
     """Print one line (no traceback) and exit non-zero."""
-    console.print(f"[red]error:[/red] {escape(str(err))}", highlight=False, soft_wrap=True)
+    # Some libraries' messages hold line breaks; the error stays one line.
+    console.print(f"[red]error:[/red] {escape(' '.join(str(err).splitlines()))}", highlight=False)
     raise typer.Exit(code)
 
 

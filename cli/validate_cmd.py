@@ -72,7 +72,8 @@ def _print_table(reports) -> None:
     for r in reports:
         for kind, lines in (("[red]error", r["errors"]), ("[yellow]warning", r["warnings"])):
             for line in lines:
-                stdout.print(f"{kind}[/] {escape(Path(r['file']).name)}: {escape(line)}", highlight=False)
+                stdout.print(f"{kind}[/] {escape(Path(r['file']).name)}: {escape(line)}", highlight=False,
+                             soft_wrap=True)
     bad = sum(not r["ok"] for r in reports)
     console.print(f"{len(reports) - bad} / {len(reports)} clips ok")
 
