@@ -6,11 +6,25 @@ import importlib
 import warnings
 
 import typer
+from typer.core import TyperGroup
 
-from holodata.errors import one_line_warning
+from cli.common import fail
+from holodata.errors import HoloError, one_line_warning
+
+
+class _Holo(TyperGroup):
+    """Every command's way out, in one place: bad input that no command caught is one line."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except HoloError as e:
+            fail(e)
+
 
 app = typer.Typer(
     name="holo",
+    cls=_Holo,
     help="holo: motion data and training pipeline for whole-body tracking on the Unitree G1.\n\n"
     "Example: holo demo --out /tmp/holo-demo",
     no_args_is_help=True,

@@ -260,6 +260,9 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
     jobs = collect_jobs(config)
     if not jobs:
         raise HoloError(None, "the pipeline's sources hold no input files")
+    from holodata.robot import resolve_robot_xml
+
+    resolve_robot_xml()  # a robot model that cannot be had fails the run once, not every clip
     config.out.mkdir(parents=True, exist_ok=True)
 
     def outcome(i: int, result: ClipOutcome | None, error: str | None) -> ClipOutcome:

@@ -18,6 +18,9 @@ import numpy as np
 from holodata.errors import HoloError
 
 ROBOT_XML_ENV = "HOLO_ROBOT_XML"
+# What a user without internet (or without the package's download) can do instead.
+ROBOT_WAYS_OUT = (f"set MENAGERIE_ROOT to a local mujoco-menagerie copy, set {ROBOT_XML_ENV} to a G1 29-DoF MJCF, "
+                  "or pass --robot-xml")
 
 G1_JOINT_NAMES: tuple[str, ...] = tuple(
     f"{n}_joint"
@@ -152,7 +155,11 @@ def resolve_robot_xml(robot_xml: str | os.PathLike | None = None) -> Path:
         return path.resolve()
     import mujoco_menagerie
 
-    return (Path(mujoco_menagerie.get("unitree_g1").path()) / "g1.xml").resolve()
+    try:
+        return (Path(mujoco_menagerie.get("unitree_g1").path()) / "g1.xml").resolve()
+    except (mujoco_menagerie.MenagerieError, OSError) as e:
+        raise HoloError(None, f"cannot get the G1 model from mujoco-menagerie ({' '.join(str(e).split())}); "
+                              f"{ROBOT_WAYS_OUT}") from None
 
 
 def _load_model(xml_path: Path) -> mujoco.MjModel:

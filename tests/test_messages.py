@@ -1,4 +1,4 @@
-"""What a user reads when something goes wrong: one unwrapped line."""
+"""What a user reads when something goes wrong: one unwrapped line, and a way out."""
 
 import os
 import subprocess
@@ -6,12 +6,16 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from typer.testing import CliRunner
 
+from cli.app import app
 from holodata.holonpz import motion_arrays
 from holodata.npzio import json_array, save_npz
 from tests.test_motion import spinning_motion
 
 REPO = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+WAYS_OUT = ("MENAGERIE_ROOT", "HOLO_ROBOT_XML", "--robot-xml")
 
 
 def holo(*args, env=None) -> subprocess.CompletedProcess:
@@ -39,3 +43,26 @@ def test_errors_and_warnings_are_one_line_at_any_width(tmp_path):
     result = holo("validate", str(clip), env={"COLUMNS": "40"})
     warning = [line for line in result.stdout.splitlines() if line.startswith("warning")]
     assert len(warning) == 1 and warning[0].endswith("renormalised"), result.stdout
+
+
+def test_a_robot_model_that_cannot_be_had_is_one_line_with_the_ways_out(tmp_path, monkeypatch):
+    # Empty local copy; then no local copy, with a download that fails (a missing file, so no network needed).
+    for env in ({"MENAGERIE_ROOT": str(tmp_path)},
+                {"MENAGERIE_ROOT": "", "MENAGERIE_CACHE_DIR": str(tmp_path / "cache"),
+                 "MENAGERIE_BASE_URL": (tmp_path / "nowhere").as_uri()}):
+        env = {**env, "HOLO_ROBOT_XML": ""}
+        result = holo("robot", "info", env=env)  # a fresh process: this one holds the model already
+        for k, v in env.items():
+            monkeypatch.setenv(k, v)
+        demo = runner.invoke(app, ["demo", "--out", str(tmp_path / "demo")])  # the README's quick start
+        for code, output in ((result.returncode, result.stderr), (demo.exit_code, demo.output)):
+            lines = output.strip().splitlines()
+            assert code == 1 and len(lines) == 1, output
+            assert lines[0].startswith("error: cannot get the G1 model") and all(w in lines[0] for w in WAYS_OUT)
+
+
+def test_every_command_reports_bad_input_it_did_not_catch_as_one_line(tmp_path):
+    xml, out = tmp_path / "g1.xml", ["--out", str(tmp_path / "o")]
+    for args in (["convert", str(tmp_path), *out], ["pack", str(tmp_path), *out], ["validate", str(tmp_path)]):
+        result = runner.invoke(app, [*args, "--robot-xml", str(xml)])
+        assert result.exit_code == 1 and result.output == f"error: {xml}: robot MJCF not found\n", args
