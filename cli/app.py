@@ -8,16 +8,23 @@ import warnings
 import typer
 from typer.core import TyperGroup
 
-from cli.common import fail
+from cli.common import console, fail
 from holodata.errors import HoloError, one_line_warning
+
+INTERRUPTED = "interrupted; finished outputs are kept, rerun to continue"
 
 
 class _Holo(TyperGroup):
-    """Every command's way out, in one place: bad input that no command caught is one line."""
+    """Every command's way out, in one place: bad input that no command caught is one line, and Ctrl-C says
+    what is left (each stage writes whole files only, and reruns skip what is done) instead of nothing."""
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
+        except KeyboardInterrupt:
+            # On a terminal the line starts after the echoed ^C.
+            console.print(("\n" if console.is_terminal else "") + INTERRUPTED, highlight=False)
+            raise typer.Exit(130) from None
         except HoloError as e:
             fail(e)
 

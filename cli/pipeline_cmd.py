@@ -87,7 +87,7 @@ def _summary_dict(s: RunSummary) -> dict:
         "clips": [dataclasses.asdict(o) for o in s.outcomes],
         "packed": s.packed,
         "not_packed": s.not_packed,
-        "db": str(s.db),
+        "db": None if s.db is None else str(s.db),
         "catalog": str(s.catalog),
     }
 
@@ -101,7 +101,8 @@ def _print_summary(s: RunSummary) -> None:
                   f"[yellow]{escape(s.not_packed.get(o.clip_id, ''))}" if o.ok else f"[red]{escape(o.error)}")
         table.add_row(o.clip_id, o.source, ", ".join(o.stages_run) or "(cached)", result)
     stdout.print(table)
-    console.print(f"{len(s.packed)} packed into {s.db}, {len(s.failed)} failed; catalog: {s.catalog}")
+    packed = f"{len(s.packed)} packed into {s.db}" if s.db else "nothing packed (no database written)"
+    console.print(f"{packed}, {len(s.failed)} failed; catalog: {s.catalog}", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -244,10 +244,12 @@ def _now() -> str:
 
 @dataclass
 class RunSummary:
+    """db: the packed database, None when no clip was packed (then none was written)."""
+
     outcomes: list[ClipOutcome]
     packed: list[str]
     not_packed: dict[str, str]
-    db: Path
+    db: Path | None
     catalog: Path
 
     @property
@@ -287,7 +289,8 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
         shards = {c.motion_key: (str(db / c.shard_file), sha.get(c.shard_file)) for c in result.clips}
     catalog = config.out / "catalog.parquet"
     write_run_catalog(outcomes, jobs, config, shards, catalog)
-    return RunSummary(outcomes, [c for c in packable if c not in not_packed], not_packed, db, catalog)
+    packed = [c for c in packable if c not in not_packed]
+    return RunSummary(outcomes, packed, not_packed, db if packed else None, catalog)
 
 
 def _packable(outcomes: list[ClipOutcome], config: PipelineConfig) -> tuple[list[str], dict[str, str]]:

@@ -140,7 +140,8 @@ class Validator:
         elif z.min() < c.low_root_warn_m:
             warn.append(f"root as low as {z.min():.2f} m (lying or crawling?)")
 
-        if c.strict and warn:
+        if c.strict and warn:  # moved, not copied: each problem is reported once
             err.extend(f"strict: {w}" for w in warn)
+            warn.clear()
         report.ok = not err
         return report

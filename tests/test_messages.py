@@ -1,6 +1,7 @@
-"""What a user reads when something goes wrong: one unwrapped line, and a way out."""
+"""What a user reads when something goes wrong: one unwrapped line, a way out, and a word on Ctrl-C."""
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -9,6 +10,7 @@ import numpy as np
 from typer.testing import CliRunner
 
 from cli.app import app
+from holodata.demo import write_demo_amass
 from holodata.holonpz import motion_arrays
 from holodata.npzio import json_array, save_npz
 from tests.test_motion import spinning_motion
@@ -66,3 +68,22 @@ def test_every_command_reports_bad_input_it_did_not_catch_as_one_line(tmp_path):
     for args in (["convert", str(tmp_path), *out], ["pack", str(tmp_path), *out], ["validate", str(tmp_path)]):
         result = runner.invoke(app, [*args, "--robot-xml", str(xml)])
         assert result.exit_code == 1 and result.output == f"error: {xml}: robot MJCF not found\n", args
+
+
+def test_ctrl_c_stops_the_workers_and_says_what_is_kept(tmp_path):
+    clips = [write_demo_amass(tmp_path / f"{name}.npz") for name in ("a", "b")]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "cli.app", "retarget", *map(str, clips), "--out",
+                             str(tmp_path / "out"), "--workers", "2"], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        # The template-skeleton warning comes from a worker that has started its clip (several seconds of IK).
+        while not (line := proc.stderr.readline()).startswith("warning:"):
+            assert line, "retarget ended before its workers started"
+        proc.send_signal(signal.SIGINT)
+        err = line + proc.communicate(timeout=60)[1]
+    finally:
+        proc.kill()
+    assert proc.returncode == 130
+    assert err.strip().splitlines()[-1] == "interrupted; finished outputs are kept, rerun to continue"
+    assert "Traceback" not in err
+    assert not list((tmp_path / "out").glob("*.npz"))  # the workers stopped instead of finishing their clips

@@ -68,6 +68,18 @@ def test_bad_pipeline_files_are_refused(tmp_path):
     assert "unknown keys ['bogus']" in runner.invoke(app, ["run", str(bad)]).output
 
 
+def test_a_run_that_packs_nothing_says_so_and_names_no_database(tmp_path):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "bad.csv").write_text("not a motion\n")
+    toml = tmp_path / "corpus.toml"
+    toml.write_text(f'out = "run"\n[[sources]]\nname = "bad"\npaths = ["{tmp_path / "in"}"]\n')
+    result = runner.invoke(app, ["run", str(toml)])
+    assert result.exit_code == 1 and "nothing packed (no database written), 1 failed" in result.output
+    assert "packed into" not in result.output and not (tmp_path / "run" / "db").exists()
+    summary = json.loads(runner.invoke(app, ["run", str(toml), "--json"]).stdout.strip().splitlines()[-1])
+    assert summary["packed"] == [] and summary["db"] is None
+
+
 def test_kill_9_at_any_point_then_rerun_gives_the_same_result(tmp_path):
     # Same folder for both runs: provenance records paths, which must not differ.
     victim = tmp_path / "run"

@@ -77,6 +77,7 @@ def test_strict_turns_warnings_into_errors(tmp_path):
     assert runner.invoke(app, ["validate", str(path)]).exit_code == 0
     result = runner.invoke(app, ["validate", str(path), "--strict"])
     assert result.exit_code == 1 and "strict" in result.output
+    assert result.output.count("joint limits exceeded") == 1  # once, as an error; not again as a warning
 
 
 def test_penetration_is_measured_from_collision_geoms(tmp_path):
