@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from cli.common import console, fail
+from cli.common import console, fail, print_json
 from holodata.errors import HoloError
 
 # Without a terminal (nohup, CI) the progress bar is off; print a line every this many iterations.
@@ -29,6 +30,8 @@ def train(
     resume: Annotated[Path | None, typer.Option("--resume", help="Continue this run directory from its "
                                                 "last checkpoint.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress output.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the run's last metrics, checkpoint and "
+                                           "curve as JSON.")] = False,
 ) -> None:
     """Train a tracking policy with sequence-level PPO; every iteration is checkpointed atomically.
 
@@ -55,7 +58,7 @@ def train(
                 raise HoloError(out, "--out must be the resumed run directory (or left out)")
             out = resume
             cfg = resume_config(resume)
-            cfg = type(cfg).from_dict({**cfg.to_dict(), **overrides, **({"db": str(db)} if db else {})})
+            cfg = type(cfg).from_dict({**cfg.to_dict(), **overrides, **({"db": str(db.resolve())} if db else {})})
         else:
             if db is None or out is None:
                 raise HoloError(None, "--db and --out are required (or --resume RUN_DIR)")
@@ -63,15 +66,21 @@ def train(
                 raise HoloError(out, "already holds a run; use --resume to continue it or pick a new --out")
             if preset is not None:
                 overrides["preset"] = preset
-            cfg = load_config(config, **overrides, db=str(db))
+            # Absolute, so that the run can be resumed from any working folder.
+            cfg = load_config(config, **overrides, db=str(db.resolve()))
             if envs is not None:
                 cfg = type(cfg).from_dict({**cfg.to_dict(), "env": {**cfg.to_dict()["env"], "num_envs": envs}})
+        if out.exists() and not out.is_dir():
+            raise HoloError(out, "is a file, not a run directory")
+        cfg.validate()  # before the database is opened or anything is built or written
         trainer = Trainer(cfg, open_source(cfg.db), out)
         if resume is not None:
             trainer.load(out / "checkpoints" / "last.pt")
-        _run(trainer, cfg.iterations, quiet, None if minutes is None else 60.0 * minutes)
+        summary = _run(trainer, cfg.iterations, quiet or json_out, None if minutes is None else 60.0 * minutes)
     except HoloError as e:
         fail(e)
+    if json_out and trainer.rank == 0:
+        print_json(summary)
 
 
 def _line(m: dict) -> str:
@@ -79,7 +88,8 @@ def _line(m: dict) -> str:
             f"ep len {m['episode_length']:.1f}  {m['steps_per_s']:.0f} steps/s")
 
 
-def _run(trainer, iterations: int, quiet: bool, max_seconds: float | None) -> None:
+def _run(trainer, iterations: int, quiet: bool, max_seconds: float | None) -> dict:
+    """Train with progress output; returns the run's last metrics, checkpoint and learning curve."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -101,14 +111,19 @@ def _run(trainer, iterations: int, quiet: bool, max_seconds: float | None) -> No
                 console.print(f"iteration {m['iteration']}/{iterations}  {_line(m)}", highlight=False,
                               soft_wrap=True)
 
-        trainer.run(iterations, report, max_seconds)
+        metrics = trainer.run(iterations, report, max_seconds)
+    checkpoint = trainer.run_dir / "checkpoints" / "last.pt"
+    curve = None
     if trainer.rank == 0:
         from holotrain.train import plot_learning_curve
 
         curve = plot_learning_curve(trainer.run_dir)
         if not quiet:
-            console.print(f"checkpoint: {trainer.run_dir / 'checkpoints' / 'last.pt'}; curves: {curve}",
-                          highlight=False)
+            console.print(f"checkpoint: {checkpoint}; curves: {curve}", highlight=False)
+    return {"run": str(trainer.run_dir), "iteration": trainer.iteration, "checkpoint": str(checkpoint),
+            "learning_curve": None if curve is None else str(curve),
+            # NaN (no episode finished yet) is not JSON; null is.
+            "metrics": {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in metrics.items()}}
 
 
 def register(app: typer.Typer) -> None:

@@ -95,6 +95,22 @@ class TrainConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def validate(self) -> None:
+        """Refuse, with a HoloError, settings that would otherwise fail only after the first rollout; called
+        before anything of a run is built or written."""
+        problems = []
+        if self.env.num_envs < self.ppo.minibatches:  # minibatches split the environments (per process)
+            problems.append(f"env.num_envs = {self.env.num_envs} (--envs) cannot fill ppo.minibatches = "
+                            f"{self.ppo.minibatches}: use at least {self.ppo.minibatches} environments or fewer "
+                            "minibatches")
+        for key in ("iterations", "save_every", "torch_threads"):
+            if getattr(self, key) < 1:
+                problems.append(f"{key} must be at least 1, got {getattr(self, key)}")
+        if self.device not in ("cpu", "cuda"):
+            problems.append(f"device must be cpu or cuda, got {self.device!r}")
+        if problems:
+            raise HoloError(None, "bad training config: " + "; ".join(problems))
+
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         """Preset defaults overridden by `d` (nested tables for ppo, policy, env); bad keys raise HoloError."""
@@ -226,6 +242,7 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, source, run_dir: str | os.PathLike):
         """`source`: the reference motions (`open_source(cfg.db)`, or any `ReferenceSource`)."""
+        cfg.validate()
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.rank, self.world = init_distributed(cfg.device)
         torch.set_num_threads(cfg.torch_threads)

@@ -156,7 +156,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, walk_source
 
 
 @requires_shared
-def test_holo_train_two_iterations_then_resume(tmp_path):
+def test_holo_train_two_iterations_then_resume(tmp_path, monkeypatch):
     from cli.app import app
     from holodata.convert import convert_file
     from holodata.holonpz import write_holomotion_npz
@@ -167,7 +167,17 @@ def test_holo_train_two_iterations_then_resume(tmp_path):
     (tmp_path / "tiny.toml").write_text(TINY_TOML)
     run = tmp_path / "run"
     runner = CliRunner()
+    # Settings that cannot work are refused before anything is built or written: 1 environment, 2 minibatches.
+    run.mkdir()
+    (run / "notes.txt").write_text("mine")
     result = runner.invoke(app, ["train", "--db", str(tmp_path / "db"), "--out", str(run), "--config",
+                                 str(tmp_path / "tiny.toml"), "--envs", "1"])
+    assert result.exit_code == 1 and result.output.count("\n") == 1, result.output
+    assert "env.num_envs = 1 (--envs) cannot fill ppo.minibatches = 2" in result.output
+    assert [p.name for p in run.iterdir()] == ["notes.txt"]
+
+    monkeypatch.chdir(tmp_path)  # a relative --db, and later a resume from another folder
+    result = runner.invoke(app, ["train", "--db", "db", "--out", str(run), "--config",
                                  str(tmp_path / "tiny.toml"), "--iterations", "2", "--envs", "2"])
     assert result.exit_code == 0, result.output
     metrics = [json.loads(line) for line in (run / train.METRICS_FILE).read_text().splitlines()]
@@ -176,10 +186,15 @@ def test_holo_train_two_iterations_then_resume(tmp_path):
     assert metrics[-1]["total_steps"] == 2 * 2 * 4
     assert list((run / "tb").glob("events.out.tfevents.*")) and (run / "learning_curve.png").stat().st_size > 0
     saved = train.resume_config(run)
-    assert saved.db == str(tmp_path / "db") and saved.ppo.rollout_steps == 4 and saved.iterations == 2
+    assert saved.db == str((tmp_path / "db").resolve()) and saved.ppo.rollout_steps == 4 and saved.iterations == 2
 
-    result = runner.invoke(app, ["train", "--resume", str(run), "--iterations", "3"])
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    result = runner.invoke(app, ["train", "--resume", str(run), "--iterations", "3", "--json"])
     assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["iteration"] == summary["metrics"]["iteration"] == 3 and summary["run"] == str(run)
+    assert summary["checkpoint"] == str(run / train.LAST_CHECKPOINT)
     assert torch.load(run / train.LAST_CHECKPOINT, weights_only=True)["iteration"] == 3
     assert len((run / train.METRICS_FILE).read_text().splitlines()) == 3
 
@@ -199,3 +214,11 @@ def test_holo_train_help_and_bad_input(tmp_path):
     assert result.exit_code == 1 and "database folder not found" in result.output
     result = runner.invoke(app, ["train", "--resume", str(tmp_path)])
     assert result.exit_code == 1 and "not a run directory" in result.output
+    # The compact preset's 4 minibatches need 4 environments: refused before the database is even opened.
+    result = runner.invoke(app, ["train", "--db", str(tmp_path / "nodb"), "--out", str(tmp_path / "run"),
+                                 "--envs", "2"])
+    assert result.exit_code == 1 and "cannot fill ppo.minibatches = 4" in result.output
+    assert not (tmp_path / "run").exists()
+    for bad, problem in (("iterations", "iterations must be at least 1"), ("save_every", "save_every must")):
+        with pytest.raises(HoloError, match=problem):
+            train.TrainConfig.from_dict({bad: 0}).validate()
