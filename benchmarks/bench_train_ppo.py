@@ -158,7 +158,7 @@ def main(argv=None) -> int:
     if not args.no_iteration:
         res.update(iteration_split())
     if args.json:
-        print(json.dumps(res, indent=2))
+        print(json.dumps(res))
         return 0
     print_figures(res)
     return 0

@@ -314,7 +314,10 @@ def query_sql(table: pa.Table, sql: str) -> pa.Table:
     con = duckdb.connect()
     con.register("catalog", table)
     try:
-        return con.execute(sql).fetch_arrow_table()
+        relation = con.sql(sql)  # a relation: DuckDB 2 dropped Arrow output from con.execute results
+        if relation is None:
+            raise HoloError(None, "SQL must be a query that returns rows (SELECT ...)")
+        return relation.to_arrow_table()
     except duckdb.Error as e:
         raise HoloError(None, f"SQL error: {str(e).splitlines()[0]}") from None
 

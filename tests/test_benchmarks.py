@@ -1,0 +1,26 @@
+"""Benchmarks keep their promise to scripts: `--json` ends the output with one JSON object on one line."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# The cheapest settings of benchmarks that need no ../shared data.
+QUICK = {
+    "bench_motion.py": ["--frames", "200"],
+    "bench_train_ppo.py": ["--envs", "4", "--minibatches", "2", "--repeats", "1", "--no-iteration"],
+}
+
+
+@pytest.mark.parametrize("script", list(QUICK))
+def test_json_is_one_object_on_the_last_line(script):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    result = subprocess.run([sys.executable, str(REPO / "benchmarks" / script), *QUICK[script], "--json"], env=env,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert isinstance(json.loads(result.stdout.splitlines()[-1]), dict)
