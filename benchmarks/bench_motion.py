@@ -1,7 +1,8 @@
 """FK + velocity derivation throughput of `compute_body_states` on a long clip, one core.
 
-Baseline, side by side in the same process: the per-frame `mj_forward` loop most scripts write, which also
-computes dynamics quantities that FK does not need. Prints frames/s of both and their ratio.
+Baseline, side by side in the same process, what a user would write: the G1 MJCF loaded once (outside the
+timing), `mj_kinematics` per frame, then numpy time differences for the velocities. Prints frames/s of both
+and their ratio.
 
     python benchmarks/bench_motion.py [--frames 50000] [--json]
 """
@@ -39,27 +40,29 @@ def long_clip(frames: int) -> RobotMotion:
                        dof)
 
 
-def baseline(motion: RobotMotion) -> None:
-    model = mujoco.MjModel.from_xml_path(str(g1().xml_path))
-    data = mujoco.MjData(model)
+def baseline(model: mujoco.MjModel, data: mujoco.MjData, motion: RobotMotion) -> None:
     qpos = motion.qpos()
     pos = np.empty((motion.num_frames, model.nbody, 3))
     quat = np.empty((motion.num_frames, model.nbody, 4))
     for t in range(motion.num_frames):
         data.qpos[:] = qpos[t]
-        mujoco.mj_forward(model, data)
+        mujoco.mj_kinematics(model, data)
         pos[t], quat[t] = data.xpos, data.xquat
-    np.gradient(pos, 1 / motion.fps, axis=0)
-    rot.angular_velocity_world(quat, 1 / motion.fps)
+    dt = 1 / motion.fps
+    np.gradient(pos, dt, axis=0)
+    rot.angular_velocity_world(quat, dt)
+    np.gradient(motion.dof_pos, dt, axis=0)
 
 
-def best_of(fn, repeats: int = 3) -> float:
-    times = []
+def best_of(fns, repeats: int = 5) -> list[float]:
+    """Best time (s) of each function, run in turn, so that a busy machine slows them alike."""
+    best = [float("inf")] * len(fns)
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best
 
 
 def main() -> None:
@@ -68,17 +71,18 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     motion = long_clip(args.frames)
-    compute_body_states(motion)  # build the cached model outside the timing
-    holo_s = best_of(lambda: compute_body_states(motion))
-    base_s = best_of(lambda: baseline(motion))
+    compute_body_states(motion)  # both models are built outside the timing
+    model = mujoco.MjModel.from_xml_path(str(g1().xml_path))
+    data = mujoco.MjData(model)
+    holo_s, base_s = best_of([lambda: compute_body_states(motion), lambda: baseline(model, data, motion)])
     res = {
         "frames": motion.num_frames,
         "frames_per_s": motion.num_frames / holo_s,
-        "baseline_mj_forward_frames_per_s": motion.num_frames / base_s,
+        "baseline_mj_kinematics_frames_per_s": motion.num_frames / base_s,
         "ratio": base_s / holo_s,
     }
     print(f"holo FK + velocities: {res['frames_per_s']:,.0f} frames/s")
-    print(f"per-frame mj_forward: {res['baseline_mj_forward_frames_per_s']:,.0f} frames/s")
+    print(f"per-frame mj_kinematics on the MJCF: {res['baseline_mj_kinematics_frames_per_s']:,.0f} frames/s")
     print(f"ratio: {res['ratio']:.2f}x")
     if args.json:
         print(json.dumps(res))
