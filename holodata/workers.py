@@ -17,6 +17,7 @@ from __future__ import annotations
 import ctypes
 import multiprocessing
 import os
+import pickle
 import signal
 import sys
 import threading
@@ -54,12 +55,22 @@ def die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="holo-parent-watch").start()
 
 
-def _init_worker(parent_pid: int, formatwarning: Callable, initializer: Callable[[], object] | None) -> None:
+def _init_worker(parent_pid: int, formatwarning: Callable | None, initializer: Callable[[], object] | None) -> None:
     die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    warnings.formatwarning = formatwarning  # the parent's (e.g. the CLI's one-line) warning format
+    if formatwarning is not None:
+        warnings.formatwarning = formatwarning  # the parent's (e.g. the CLI's one-line) warning format
     if initializer is not None:
         initializer()
+
+
+def _picklable(fn: Callable) -> Callable | None:
+    """`fn` if it can be sent to a spawned worker (a module-level function), else None."""
+    try:
+        pickle.dumps(fn)
+    except Exception:  # a lambda or closure: the workers keep Python's default
+        return None
+    return fn
 
 
 def _call(fn: Callable[[T], R], item: T) -> tuple[R | None, str | None]:
@@ -94,7 +105,7 @@ def run_jobs(fn: Callable[[T], R], items: Sequence[T], workers: int = 1, *,
         return results
     pool = ProcessPoolExecutor(min(workers, len(items)), mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_worker,
-                               initargs=(os.getpid(), warnings.formatwarning, initializer))
+                               initargs=(os.getpid(), _picklable(warnings.formatwarning), initializer))
     try:
         futures = {pool.submit(_call, fn, item): i for i, item in enumerate(items)}
         for fut in as_completed(futures):

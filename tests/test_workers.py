@@ -6,10 +6,12 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
 
+from holodata.errors import one_line_warning
 from holodata.workers import run_jobs
 
 REPO = Path(__file__).resolve().parents[1]
@@ -71,6 +73,13 @@ def test_results_in_order_failures_as_lines_and_progress_per_item(workers):
 
 def test_the_initializer_runs_in_every_worker():
     assert run_jobs(_marker, [0, 1], workers=2, initializer=_set_marker) == [("yes", None)] * 2
+
+
+def test_workers_format_warnings_as_the_parent_does(monkeypatch, capfd):
+    monkeypatch.setattr(warnings, "formatwarning", one_line_warning)
+    run_jobs(warnings.warn, ["first", "second"], workers=2)
+    err = capfd.readouterr().err
+    assert "warning: first\n" in err and "warning: second\n" in err and "UserWarning" not in err
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX process model")
