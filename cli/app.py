@@ -6,11 +6,37 @@ import importlib
 import warnings
 
 import typer
+from typer.core import TyperGroup
 
-from cli.common import one_line_errors
+from cli.common import console, fail
+from holodata.errors import HoloError, one_line_warning
+
+INTERRUPTED = "interrupted; finished outputs are kept, rerun to continue"
+
+
+class _Holo(TyperGroup):
+    """Every command's way out, in one place: bad input that no command caught is one line, and Ctrl-C says
+    what is left (each stage writes whole files only, and reruns skip what is done) instead of nothing."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            # On a terminal the line starts after the echoed ^C.
+            console.print(("\n" if console.is_terminal else "") + INTERRUPTED, highlight=False)
+            raise typer.Exit(130) from None
+        except HoloError as e:
+            fail(e)
+        except OSError as e:
+            # A full disk or an unwritable output that a command did not name itself: one line with the path.
+            if e.filename is None:
+                raise
+            fail(HoloError(e.filename, e.strerror or str(e)))
+
 
 app = typer.Typer(
     name="holo",
+    cls=_Holo,
     help="holo: motion data and training pipeline for whole-body tracking on the Unitree G1.\n\n"
     "Example: holo demo --out /tmp/holo-demo",
     no_args_is_help=True,
@@ -38,24 +64,9 @@ for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app)
 
 
-def _guard(group: typer.Typer) -> None:
-    """Every command, in sub-groups too, ends a HoloError in one line (`cli.common.one_line_errors`)."""
-    for info in group.registered_commands:
-        info.callback = one_line_errors(info.callback)
-    for sub in group.registered_groups:
-        _guard(sub.typer_instance)
-
-
-_guard(app)
-
-
-def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
-    return f"warning: {message}\n"
-
-
 def main() -> None:
     # Users get warnings as one line, without the source line Python prints by default.
-    warnings.formatwarning = _one_line_warning
+    warnings.formatwarning = one_line_warning
     app()
 
 

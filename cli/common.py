@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 import sys
 from collections.abc import Callable, Sequence
@@ -12,36 +11,21 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from holodata.errors import HoloError, error_line  # noqa: F401 - error_line re-exported for the commands
 from holodata.inputs import expand_inputs  # noqa: F401
 from holodata.npzio import json_default
+from holodata.workers import run_jobs
 
-console = Console(stderr=True)  # progress, messages, errors
+# Progress, messages and errors. soft_wrap: a message is never broken into lines at the terminal's (or, piped,
+# rich's default 80) width, so that an error stays one line that scripts and `grep` can read.
+console = Console(stderr=True, soft_wrap=True)
 stdout = Console()  # tables that are the command's output
 
 
 def fail(err: Exception, code: int = 1) -> None:
     """Print one line (no traceback) and exit non-zero."""
-    console.print(f"[red]error:[/red] {escape(str(err))}", highlight=False, soft_wrap=True)
+    # Some libraries' messages hold line breaks; the error stays one line.
+    console.print(f"[red]error:[/red] {escape(' '.join(str(err).splitlines()))}", highlight=False)
     raise typer.Exit(code)
-
-
-def one_line_errors(command: Callable) -> Callable:
-    """`command` with a HoloError, or an OSError about a file, that escapes it printed by `fail`: a full
-    disk or an unwritable output ends in one line naming the path, never a traceback."""
-
-    @functools.wraps(command)
-    def wrapper(*args, **kwargs):
-        try:
-            return command(*args, **kwargs)
-        except HoloError as e:
-            fail(e)
-        except OSError as e:
-            if e.filename is None:
-                raise
-            fail(HoloError(e.filename, e.strerror or str(e)))
-
-    return wrapper
 
 
 def progress(quiet: bool = False) -> Progress:
@@ -64,16 +48,10 @@ def run_batch(items: Sequence, fn: Callable, description: str, quiet: bool = Fal
 
     Returns (item, result, error_line_or_None) per item, in order.
     """
-    results = []
     with progress(quiet) as bar:
         task = bar.add_task(description, total=len(items))
-        for item in items:
-            try:
-                results.append((item, fn(item), None))
-            except Exception as e:  # one bad clip must not stop the batch
-                results.append((item, None, error_line(e)))
-            bar.advance(task)
-    return results
+        done = run_jobs(fn, items, on_done=lambda *_: bar.advance(task))
+    return [(item, result, error) for item, (result, error) in zip(items, done, strict=True)]
 
 
 def print_json(obj) -> None:

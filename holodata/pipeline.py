@@ -21,7 +21,6 @@ import functools
 import json
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from holodata.errors import HoloError, error_line, sha256_file, write_text_atomi
 from holodata.inputs import expand_inputs
 from holodata.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
 from holodata.tomlfile import read_toml
+from holodata.workers import run_jobs
 
 ROBOT_SUFFIXES = (".csv", ".pkl")
 HUMAN_SUFFIXES = (".bvh",)
@@ -245,10 +245,12 @@ def _file_digest(path: str | None) -> str | None:
 
 @dataclass
 class RunSummary:
+    """db: the packed database, None when no clip was packed (then none was written)."""
+
     outcomes: list[ClipOutcome]
     packed: list[str]
     not_packed: dict[str, str]
-    db: Path
+    db: Path | None
     catalog: Path
 
     @property
@@ -261,19 +263,19 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
     jobs = collect_jobs(config)
     if not jobs:
         raise HoloError(None, "the pipeline's sources hold no input files")
+    from holodata.robot import resolve_robot_xml
+
+    resolve_robot_xml()  # a robot model that cannot be had fails the run once, not every clip
     config.out.mkdir(parents=True, exist_ok=True)
-    outcomes: list[ClipOutcome] = []
-    if config.workers > 1:
-        with ProcessPoolExecutor(config.workers) as pool:
-            for outcome in pool.map(run_clip, jobs, [config] * len(jobs)):
-                outcomes.append(outcome)
-                if on_clip:
-                    on_clip(outcome)
-    else:
-        for job in jobs:
-            outcomes.append(run_clip(job, config))
-            if on_clip:
-                on_clip(outcomes[-1])
+
+    def outcome(i: int, result: ClipOutcome | None, error: str | None) -> ClipOutcome:
+        # run_clip records its own failures; an error here is a worker that died (e.g. killed for memory).
+        job = jobs[i]
+        return result or ClipOutcome(job.clip_id, job.source.dataset_name, str(job.path), ok=False, error=error)
+
+    done = run_jobs(functools.partial(run_clip, config=config), jobs, config.workers,
+                    on_done=None if on_clip is None else lambda i, r, e: on_clip(outcome(i, r, e)))
+    outcomes = [outcome(i, r, e) for i, (r, e) in enumerate(done)]
     packable, not_packed = _packable(outcomes, config)
     db = config.out / "db"
     shards: dict[str, tuple[str, str]] = {}
@@ -288,7 +290,8 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
         shards = {c.motion_key: (str(db / c.shard_file), sha.get(c.shard_file)) for c in result.clips}
     catalog = config.out / "catalog.parquet"
     write_run_catalog(outcomes, jobs, config, shards, catalog)
-    return RunSummary(outcomes, [c for c in packable if c not in not_packed], not_packed, db, catalog)
+    packed = [c for c in packable if c not in not_packed]
+    return RunSummary(outcomes, packed, not_packed, db if packed else None, catalog)
 
 
 def _packable(outcomes: list[ClipOutcome], config: PipelineConfig) -> tuple[list[str], dict[str, str]]:

@@ -16,21 +16,20 @@ from __future__ import annotations
 
 import functools
 import json
-import multiprocessing
 import os
 import re
 import unicodedata
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from holodata import offscreen
-from holodata.errors import HoloError, error_line, write_text_atomic
+from holodata.errors import HoloError, write_text_atomic
 from holodata.holonpz import motion_arrays, write_holomotion_npz
 from holodata.robot import RobotSpec, g1
+from holodata.workers import run_jobs
 from holotrain import metrics as M
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, load_clip
@@ -159,50 +158,27 @@ class EvalResult:
         return report.dataset_rows(self.rows)
 
 
-def _run_all(fn: Callable, jobs: Sequence[tuple], workers: int,
-             on_done: Callable[[int], None] | None = None) -> list[tuple[object, Exception | None]]:
-    """`fn(*job)` for every job, in `workers` spawned processes (1: in this process); per job, in order,
-    (result, None) or (None, the exception). `on_done(i)` is called as job i finishes (progress bars)."""
-    out: list = [None] * len(jobs)
-
-    def record(i: int, call: Callable[[], object]) -> None:
-        try:
-            out[i] = (call(), None)
-        except Exception as e:  # one bad job must not stop the others
-            out[i] = (None, e)
-        if on_done is not None:
-            on_done(i)
-
-    if workers <= 1 or len(jobs) <= 1:
-        for i, job in enumerate(jobs):
-            record(i, functools.partial(fn, *job))
-    else:
-        # spawn, not fork: the parent may hold torch/OpenMP threads, which a forked child would inherit broken.
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=ctx) as pool:
-            futures = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
-            for fut in as_completed(futures):
-                record(futures[fut], fut.result)
-    return out
-
-
 def evaluate(clips: Sequence[EvalClip], settings: EvalSettings, workers: int = 1,
              on_done: Callable[[EvalClip], None] | None = None) -> EvalResult:
     """Evaluate `clips`, in `workers` spawned processes (1: in this process). A failing clip is recorded,
     never fatal. `on_done(clip)` is called as each finishes (progress bars)."""
     names = output_names(clips)
-    done = _run_all(_evaluate_clip, [(clip, settings, names[i]) for i, clip in enumerate(clips)], workers,
-                    None if on_done is None else lambda i: on_done(clips[i]))
+    done = run_jobs(_evaluate_job, [(clip, settings, name) for clip, name in zip(clips, names, strict=True)],
+                    workers, on_done=None if on_done is None else lambda i, result, error: on_done(clips[i]))
     kept = [result for result, error in done if error is None]
     return EvalResult(rows=[row for row, _ in kept],
-                      errors=[(clip.id, error_line(error)) for clip, (_, error) in zip(clips, done, strict=True)
-                              if error is not None],
+                      errors=[(clip.id, error) for clip, (_, error) in zip(clips, done, strict=True) if error],
                       videos=tuple((k, video) for k, (_, video) in enumerate(kept) if video is not None))
 
 
-def _render_video(path: Path, video: Video, backend: str, robot_xml: str | None) -> None:
+def _evaluate_job(job: tuple[EvalClip, EvalSettings, str]) -> tuple[dict, Video | None]:
+    return _evaluate_clip(*job)
+
+
+def _render_video(job: tuple[Path, Video, str, str | None]) -> None:
     from holodata.render import render_qpos
 
+    path, video, backend, robot_xml = job
     render_qpos(video.robot_qpos, video.fps, path, g1(robot_xml), ghost_qpos=video.ref_qpos, backend=backend)
 
 
@@ -216,11 +192,11 @@ def render_videos(result: EvalResult, settings: EvalSettings, out: str | os.Path
     if backend is None:
         return why
     out = Path(out)
-    done = _run_all(_render_video, [(out / v.path, v, backend, settings.robot_xml) for _, v in result.videos],
-                    workers, on_done)
+    done = run_jobs(_render_video, [(out / v.path, v, backend, settings.robot_xml) for _, v in result.videos],
+                    workers, on_done=None if on_done is None else lambda i, result, error: on_done(i))
     for (k, video), (_, error) in zip(result.videos, done, strict=True):
         if error is not None:
-            raise error  # an output that cannot be written, such as a full disk: no use going on
+            raise HoloError(None, error)  # an output that cannot be written, such as a full disk: no use going on
         result.rows[k]["video"] = video.path
     report.write_table(report.clip_table(result.rows), out, "clips")
     return None
