@@ -9,6 +9,7 @@ from rich.markup import escape
 
 from cli.common import console, expand_inputs, fail, print_json, progress
 from holodata.errors import HoloError
+from holodata.motion import DEFAULT_ANG_VEL
 from holodata.pack import COMPRESSIONS, pack
 from holodata.robot import g1
 
@@ -21,6 +22,8 @@ def pack_command(
     compression: str = typer.Option("lzf", "--compression", help=f"One of {', '.join(COMPRESSIONS)}."),
     with_bodies: bool = typer.Option(False, "--with-bodies", help="Also store per-body states (10x larger; "
                                      "training then needs no FK)."),
+    ang_vel: str = typer.Option(DEFAULT_ANG_VEL, "--ang-vel", help="Convention of the stored body angular "
+                                "velocities: forward (HoloMotion's loader) or central."),
     append: bool = typer.Option(False, "--append", help="Add clips to an existing database without "
                                 "rewriting its shards."),
     no_validate: bool = typer.Option(False, "--no-validate", help="Skip holo validate's checks (for inputs "
@@ -53,7 +56,8 @@ def pack_command(
                 bar.update(tasks[stage], completed=done, total=total)
 
             result = pack(files, out, shard_size=shard_size, compression=compression, with_bodies=with_bodies,
-                          append=append, validate=not no_validate, source=source, spec=spec, progress=report)
+                          append=append, validate=not no_validate, source=source, spec=spec, progress=report,
+                          ang_vel=ang_vel)
     except HoloError as e:
         fail(e)
     if json_out:

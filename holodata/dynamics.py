@@ -102,7 +102,7 @@ def generalized_trajectory(motion: RobotMotion, smooth_sigma_s: float = 0.02
     quat = rot.quat_normalize(motion.root_quat_w)
     q = np.concatenate([motion.root_pos_w, rot.wxyz_to_xyzw(quat), motion.dof_pos], axis=1)
     lin_w = rot.central_diff(motion.root_pos_w, dt)
-    ang_w = rot.angular_velocity_world(quat, dt)
+    ang_w = rot.angular_velocity_world(quat, dt, "central")  # centred in time like lin_w, so v matches q
     inv = rot.quat_conj(quat)
     v = np.concatenate([rot.quat_apply(inv, lin_w), rot.quat_apply(inv, ang_w),
                         rot.central_diff(motion.dof_pos, dt)], axis=1)

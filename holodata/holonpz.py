@@ -15,7 +15,7 @@ import numpy as np
 
 from holodata import rotations as rot
 from holodata.errors import HoloError, HoloWarning
-from holodata.motion import BodyStates, RobotMotion
+from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, RobotMotion
 from holodata.npzio import json_array, load_npz, read_json_array, save_npz
 from holodata.robot import RobotSpec, g1
 
@@ -49,10 +49,12 @@ def holomotion_metadata(motion: RobotMotion, spec: RobotSpec, motion_key: str) -
     }
 
 
-def motion_arrays(motion: RobotMotion, spec: RobotSpec | None = None, prefix: str = "ref") -> dict:
-    """The float32 `<prefix>_*` arrays of a motion (body states computed if missing)."""
+def motion_arrays(motion: RobotMotion, spec: RobotSpec | None = None, prefix: str = "ref",
+                  ang_vel: str = DEFAULT_ANG_VEL) -> dict:
+    """The float32 `<prefix>_*` arrays of a motion (body states computed if missing, angular velocities by
+    convention `ang_vel`)."""
     spec = spec or g1()
-    b = motion.with_bodies(spec).bodies
+    b = motion.with_bodies(spec, ang_vel).bodies
     f32 = lambda x: np.ascontiguousarray(x, dtype=np.float32)  # noqa: E731
     return {
         f"{prefix}_dof_pos": f32(motion.dof_pos),
@@ -65,13 +67,14 @@ def motion_arrays(motion: RobotMotion, spec: RobotSpec | None = None, prefix: st
 
 
 def write_holomotion_npz(path: str | os.PathLike, motion: RobotMotion, spec: RobotSpec | None = None,
-                         extra: dict[str, np.ndarray] | None = None) -> Path:
-    """Write one clip atomically. `extra` adds arrays such as the `robot_*` states of an eval dump."""
+                         extra: dict[str, np.ndarray] | None = None, ang_vel: str = DEFAULT_ANG_VEL) -> Path:
+    """Write one clip atomically. `extra` adds arrays such as the `robot_*` states of an eval dump (made with
+    the same `ang_vel` convention); the metadata names the convention of the angular velocities."""
     spec = spec or g1()
     path = Path(path)
-    arrays = motion_arrays(motion, spec)
+    arrays = motion_arrays(motion, spec, ang_vel=ang_vel)
     arrays.update(extra or {})
-    arrays["metadata"] = json_array(holomotion_metadata(motion, spec, path.stem))
+    arrays["metadata"] = json_array({**holomotion_metadata(motion, spec, path.stem), ANG_VEL_KEY: ang_vel})
     save_npz(path, arrays)
     return path
 
@@ -126,6 +129,7 @@ def motion_from_arrays(path: Path, z: dict[str, np.ndarray], spec: RobotSpec, pr
         body_lin_vel_w=a["ref_global_velocity"].astype(np.float64),
         body_ang_vel_w=a["ref_global_angular_velocity"].astype(np.float64),
         dof_vel=a["ref_dof_vel"].astype(np.float64),
+        ang_vel_convention=meta.get(ANG_VEL_KEY) if meta.get(ANG_VEL_KEY) in rot.ANG_VEL_CONVENTIONS else None,
     )
     return RobotMotion(
         fps=float(fps),

@@ -16,6 +16,11 @@ from holodata import rotations as rot
 from holodata.robot import RobotSpec, build_kinematic_model, g1
 
 DEFAULT_FPS = 50.0
+# How body angular velocities are derived (`rotations.ANG_VEL_CONVENTIONS`). The default is HoloMotion's
+# training loader's forward difference, so stored arrays mean what its loader computes from the same clip.
+DEFAULT_ANG_VEL = "forward"
+# The clip metadata key that names the convention of the stored `ref_global_angular_velocity`.
+ANG_VEL_KEY = "ang_vel_convention"
 
 
 @dataclass(frozen=True)
@@ -23,7 +28,8 @@ class BodyStates:
     """Per-body world states along a clip; B bodies in MJCF order (pelvis first).
 
     body_pos_w: (T, B, 3) world, m · body_quat_w: (T, B, 4) world, wxyz · body_lin_vel_w: (T, B, 3) m/s ·
-    body_ang_vel_w: (T, B, 3) world, rad/s · dof_vel: (T, 29) rad/s.
+    body_ang_vel_w: (T, B, 3) world, rad/s · dof_vel: (T, 29) rad/s. Linear and joint velocities are central
+    differences; `ang_vel_convention` says how body_ang_vel_w was derived (None: a file that does not say).
     """
 
     body_pos_w: np.ndarray
@@ -31,6 +37,14 @@ class BodyStates:
     body_lin_vel_w: np.ndarray
     body_ang_vel_w: np.ndarray
     dof_vel: np.ndarray
+    ang_vel_convention: str | None = DEFAULT_ANG_VEL
+
+    def with_ang_vel(self, convention: str, fps: float) -> BodyStates:
+        """These states with body_ang_vel_w by `convention` (derived from body_quat_w unless it already is)."""
+        if convention == self.ang_vel_convention:
+            return self
+        omega = rot.angular_velocity_world(self.body_quat_w, 1.0 / fps, convention)
+        return dataclasses.replace(self, body_ang_vel_w=omega, ang_vel_convention=convention)
 
 
 @dataclass(frozen=True)
@@ -59,11 +73,13 @@ class RobotMotion:
         """MuJoCo generalised positions (T, 36): root xyz, root wxyz, joints."""
         return np.concatenate([self.root_pos_w, self.root_quat_w, self.dof_pos], axis=1)
 
-    def with_bodies(self, spec: RobotSpec | None = None) -> RobotMotion:
-        """This motion with `bodies` filled in by FK (itself if already filled)."""
-        if self.bodies is not None:
-            return self
-        return dataclasses.replace(self, bodies=compute_body_states(self, spec))
+    def with_bodies(self, spec: RobotSpec | None = None, ang_vel: str = DEFAULT_ANG_VEL) -> RobotMotion:
+        """This motion with `bodies` filled in by FK, angular velocities by convention `ang_vel` (itself when
+        they already are)."""
+        if self.bodies is None:
+            return dataclasses.replace(self, bodies=compute_body_states(self, spec, ang_vel=ang_vel))
+        bodies = self.bodies.with_ang_vel(ang_vel, self.fps)
+        return self if bodies is self.bodies else dataclasses.replace(self, bodies=bodies)
 
     def replace(self, **changes) -> RobotMotion:
         return dataclasses.replace(self, **changes)
@@ -94,8 +110,9 @@ class Kinematics:
 
 
 def compute_body_states(motion: RobotMotion, spec: RobotSpec | None = None,
-                        kinematics: Kinematics | None = None) -> BodyStates:
-    """FK of every frame, then central-difference velocities (angular ones from quaternion differences)."""
+                        kinematics: Kinematics | None = None, ang_vel: str = DEFAULT_ANG_VEL) -> BodyStates:
+    """FK of every frame, then velocities: central differences for positions and joints, convention `ang_vel`
+    for the angular ones (from quaternion differences)."""
     kin = kinematics or _default_kinematics(spec)
     qpos = motion.qpos()
     qpos[:, 3:7] = rot.quat_normalize(qpos[:, 3:7])
@@ -105,8 +122,9 @@ def compute_body_states(motion: RobotMotion, spec: RobotSpec | None = None,
         body_pos_w=pos,
         body_quat_w=quat,
         body_lin_vel_w=rot.central_diff(pos, dt),
-        body_ang_vel_w=rot.angular_velocity_world(quat, dt),
+        body_ang_vel_w=rot.angular_velocity_world(quat, dt, ang_vel),
         dof_vel=rot.central_diff(motion.dof_pos, dt),
+        ang_vel_convention=ang_vel,
     )
 
 

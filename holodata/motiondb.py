@@ -28,7 +28,7 @@ import numpy as np
 from holodata import rotations as rot
 from holodata.errors import HoloError
 from holodata.integrity import verify_shards
-from holodata.motion import BodyStates, Kinematics, RobotMotion
+from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, Kinematics, RobotMotion
 from holodata.robot import RobotSpec, g1
 
 MANIFEST = "manifest.json"
@@ -135,11 +135,18 @@ class MotionDB:
     """A packed motion database, opened read-only.
 
     `cache_bytes` bounds HDF5's raw chunk cache of each open shard; at most `max_open_shards` shards are
-    open at once per process (least recently used closed first).
+    open at once per process (least recently used closed first). Body angular velocities follow convention
+    `ang_vel` (default HoloMotion's forward difference): computed so by FK, and read when stored so (the
+    clip's metadata says), else derived again from the stored body quaternions.
     """
 
     def __init__(self, path: str | os.PathLike, spec: RobotSpec | None = None,
-                 cache_bytes: int = DEFAULT_CACHE_BYTES, max_open_shards: int = DEFAULT_MAX_OPEN_SHARDS):
+                 cache_bytes: int = DEFAULT_CACHE_BYTES, max_open_shards: int = DEFAULT_MAX_OPEN_SHARDS,
+                 ang_vel: str = DEFAULT_ANG_VEL):
+        if ang_vel not in rot.ANG_VEL_CONVENTIONS:
+            raise HoloError(None, f"angular velocity convention must be one of "
+                            f"{', '.join(rot.ANG_VEL_CONVENTIONS)}, got {ang_vel!r}")
+        self.ang_vel = ang_vel
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
         self.clips = _clip_infos(self.path / MANIFEST, self.manifest)
@@ -153,6 +160,9 @@ class MotionDB:
         if missing:
             raise HoloError(self.path / MANIFEST, f"database lacks {', '.join(missing)}")
         self.has_bodies = all(a in self.array_names for a in BODY_ARRAYS)
+        # Clips whose stored angular velocities are in the requested convention.
+        self._ang_vel_stored = np.array([self.has_bodies and c.metadata.get(ANG_VEL_KEY) == ang_vel
+                                         for c in self.clips], dtype=bool)
         self._spec = spec
         self._kin: Kinematics | None = None
         self._cache_bytes = int(cache_bytes)
@@ -223,7 +233,8 @@ class MotionDB:
                 body_lin_vel_w=f64(a["ref_global_velocity"]),
                 body_ang_vel_w=f64(a["ref_global_angular_velocity"]),
                 dof_vel=f64(a["ref_dof_vel"]),
-            )
+                ang_vel_convention=self.ang_vel if self._ang_vel_stored[c.index] else None,
+            ).with_ang_vel(self.ang_vel, c.fps)
         return RobotMotion(fps=c.fps, root_pos_w=f64(a["ref_root_pos"]),
                            root_quat_w=rot.xyzw_to_wxyz(f64(a["ref_root_rot"])),
                            dof_pos=f64(a["ref_dof_pos"]),
@@ -278,9 +289,9 @@ class MotionDB:
         Returns float32 arrays (N = num, T = length, B bodies): `dof_pos` (N,T,29) rad, `root_pos_w`
         (N,T,3) m, `root_quat_w` (N,T,4) wxyz; with `bodies`, also `dof_vel` (N,T,29) rad/s,
         `body_pos_w` (N,T,B,3), `body_quat_w` (N,T,B,4) wxyz, `body_lin_vel_w`, `body_ang_vel_w`
-        (N,T,B,3) world — read when stored, else by FK and time differences over the whole clip's
-        neighbourhood (so they equal the full-clip values). Plus `clip_index` (N,), `start` (N,) (first
-        frame within the clip) and `fps`.
+        (N,T,B,3) world — read when stored, else by FK, and time differences (the database's `ang_vel`
+        convention for angular velocities) over the window's neighbourhood in its clip, so they equal the
+        full-clip values. Plus `clip_index` (N,), `start` (N,) (first frame within the clip) and `fps`.
         """
         p = self.window_probabilities(length, source_weights, clip_weights)
         clip_index = rng.choice(len(self.clips), size=num, p=p)
@@ -326,6 +337,8 @@ class MotionDB:
         out["root_quat_w"] = np.ascontiguousarray(out["root_quat_w"][..., [3, 0, 1, 2]])
         if stored_bodies:
             out["body_quat_w"] = np.ascontiguousarray(out["body_quat_w"][..., [3, 0, 1, 2]])
+            for i in np.flatnonzero(~self._ang_vel_stored[clip_index]):
+                out["body_ang_vel_w"][i] = self._derived_ang_vel(int(clip_index[i]), int(start[i]), length)
         elif bodies:
             out.update(self._fk_windows(clip_index, start, length))
         out["clip_index"] = clip_index
@@ -334,8 +347,7 @@ class MotionDB:
         return out
 
     def _fk_windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict:
-        """Body states of windows by FK, from one frame beyond each end (where the clip has it) so that
-        central differences equal those of the whole clip."""
+        """Body states of windows by FK, over each window's neighbourhood (`_span`)."""
         if self._kin is None:
             self._kin = Kinematics(self.spec)
         n, B = len(clip_index), self.spec.num_bodies
@@ -346,22 +358,33 @@ class MotionDB:
                "body_ang_vel_w": np.empty((n, length, B, 3), np.float32)}
         for i in range(n):
             c = self.clips[clip_index[i]]
-            lo = max(int(start[i]) - 1, 0)
-            hi = min(int(start[i]) + length + 1, c.length)
+            a, b, cut = self._span(c, int(start[i]), length)
             h = self._shard(c.shard)
-            a, b = c.start + lo, c.start + hi
             qpos = np.concatenate([h["ref_root_pos"][a:b], h["ref_root_rot"][a:b][:, [3, 0, 1, 2]],
                                    h["ref_dof_pos"][a:b]], axis=1).astype(np.float64)
             qpos[:, 3:7] = rot.quat_normalize(qpos[:, 3:7])
             pos, quat = self._kin.body_poses(qpos)
             dt = 1.0 / c.fps
-            cut = slice(int(start[i]) - lo, int(start[i]) - lo + length)
             out["dof_vel"][i] = rot.central_diff(qpos[:, 7:], dt)[cut]
             out["body_pos_w"][i] = pos[cut]
             out["body_quat_w"][i] = quat[cut]
             out["body_lin_vel_w"][i] = rot.central_diff(pos, dt)[cut]
-            out["body_ang_vel_w"][i] = rot.angular_velocity_world(quat, dt)[cut]
+            out["body_ang_vel_w"][i] = rot.angular_velocity_world(quat, dt, self.ang_vel)[cut]
         return out
+
+    def _derived_ang_vel(self, clip: int, start: int, length: int) -> np.ndarray:
+        """A window's angular velocities (T, B, 3) from the stored body quaternions, in `self.ang_vel`."""
+        c = self.clips[clip]
+        a, b, cut = self._span(c, start, length)
+        quat = rot.xyzw_to_wxyz(self._shard(c.shard)["ref_global_rotation_quat"][a:b].astype(np.float64))
+        return rot.angular_velocity_world(quat, 1.0 / c.fps, self.ang_vel)[cut]
+
+    @staticmethod
+    def _span(c: ClipInfo, start: int, length: int) -> tuple[int, int, slice]:
+        """Shard rows a:b of a window and one frame beyond each end where the clip has it (so time differences
+        equal those of the whole clip), and the window's rows within them."""
+        lo, hi = max(start - 1, 0), min(start + length + 1, c.length)
+        return c.start + lo, c.start + hi, slice(start - lo, start - lo + length)
 
     # --- shard handles ----------------------------------------------------------------------------------
     def _dim(self, name: str) -> tuple[int, ...]:

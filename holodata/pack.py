@@ -30,9 +30,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from holodata import rotations as rot
 from holodata.errors import HoloError, atomic_write, sha256_file, write_text_atomic
 from holodata.holonpz import read_holomotion_npz
 from holodata.integrity import corruption_error, shard_problems
+from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL
 from holodata.motiondb import (
     BODY_ARRAYS,
     CHUNK_FRAMES,
@@ -50,7 +52,7 @@ from holodata.robot import RobotSpec, g1
 COMPRESSIONS = ("lzf", "gzip", "none")
 DEFAULT_SHARD_BYTES = 1 << 30
 # Bump when the bytes written for the same inputs and options change, so old shards are not reused.
-PACK_FORMAT = "holo-pack/1"
+PACK_FORMAT = "holo-pack/2"
 _SHARD_RE = re.compile(r"^holomotion_(\d+)\.h5$")
 _SIZE_RE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([kmgt]?)(?:i?b)?\s*$", re.IGNORECASE)
 LOCK_FILE = ".pack.lock"
@@ -141,7 +143,8 @@ def array_names(with_bodies: bool) -> tuple[str, ...]:
 def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
          shard_size: int | str = DEFAULT_SHARD_BYTES, compression: str = "lzf", with_bodies: bool = False,
          append: bool = False, validate: bool = True, source: str | None = None,
-         spec: RobotSpec | None = None, progress: Progress | None = None) -> PackResult:
+         spec: RobotSpec | None = None, progress: Progress | None = None,
+         ang_vel: str = DEFAULT_ANG_VEL) -> PackResult:
     """Pack HoloMotion NPZ clips into the database folder `out_dir` (created if needed).
 
     Without `append` the database ends up holding exactly the accepted inputs; with it, the inputs not yet
@@ -149,10 +152,15 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     `holo validate`'s checks first (a pipeline that already validated passes False; the schema is checked
     either way). `source` sets each clip's `source_dataset` metadata. `progress(stage, done, total)` is
     called as clips are checked ("check") and written ("write"). Shard size counts the uncompressed bytes
-    of the stored arrays, as HoloMotion's packer does.
+    of the stored arrays, as HoloMotion's packer does. With bodies, the stored angular velocities follow
+    convention `ang_vel` (a clip whose metadata names another, or none, gets them derived again from its
+    body quaternions).
     """
     if compression not in COMPRESSIONS:
         raise HoloError(None, f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
+    if ang_vel not in rot.ANG_VEL_CONVENTIONS:
+        raise HoloError(None, f"angular velocity convention must be one of {', '.join(rot.ANG_VEL_CONVENTIONS)}, "
+                        f"got {ang_vel!r}")
     shard_bytes = parse_size(shard_size)
     spec = spec or g1()
     db = Path(out_dir)
@@ -163,14 +171,16 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     db.mkdir(parents=True, exist_ok=True)
     with _lock(db):
         return _pack_locked([Path(p) for p in npz_paths], db, shard_bytes, compression, with_bodies, append,
-                            validate, source, spec, progress or (lambda *a: None))
+                            validate, source, spec, progress or (lambda *a: None), ang_vel)
 
 
 def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str, with_bodies: bool,
                  append: bool, validate: bool, source: str | None, spec: RobotSpec,
-                 progress: Progress) -> PackResult:
+                 progress: Progress, ang_vel: str) -> PackResult:
     params = {"format": PACK_FORMAT, "compression": compression, "chunks_t": CHUNK_FRAMES,
               "with_bodies": with_bodies}
+    if with_bodies:
+        params[ANG_VEL_KEY] = ang_vel
     old = read_manifest(db) if (db / MANIFEST).is_file() else None
     old_holo = (old or {}).get("holo")
     # Shards whose bytes differ from the manifest's record: an append must not build on them, a rebuild
@@ -180,6 +190,9 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
         if not old_holo:
             raise HoloError(db, "was not written by holo pack, so --append cannot extend it; "
                             "pack its clips again without --append")
+        if old_holo["params"].get("format") != PACK_FORMAT:
+            raise HoloError(db, f"was packed in format {old_holo['params'].get('format')}, this holo writes "
+                            f"{PACK_FORMAT}; pack its clips again without --append")
         if old_holo["params"] != params:
             raise HoloError(db, f"was packed with {_options_text(old_holo['params'])}; "
                             f"--append needs the same options")
@@ -327,12 +340,21 @@ def _check(path: Path, validator, spec: RobotSpec) -> str | None:
     return None
 
 
-def _npz_metadata(path: Path, source: str | None) -> dict:
-    """A clip's metadata (only that member of the NPZ is read), with `source_dataset` set if given."""
+def _npz_metadata(path: Path, source: str | None, params: dict) -> dict:
+    """A clip's metadata as the database stores it (only that member of the NPZ is read)."""
     with np.load(path, allow_pickle=False) as z:
-        meta = read_json_array(path, z["metadata"])
+        return _stored_metadata(read_json_array(path, z["metadata"]), source, params)
+
+
+def _stored_metadata(meta: dict, source: str | None, params: dict) -> dict:
+    """`meta` with `source_dataset` set if given, naming the convention of the stored angular velocities
+    (none without bodies)."""
+    meta = dict(meta)
     if source is not None:
         meta[SOURCE_KEY] = source
+    meta.pop(ANG_VEL_KEY, None)
+    if ANG_VEL_KEY in params:
+        meta[ANG_VEL_KEY] = params[ANG_VEL_KEY]
     return meta
 
 
@@ -410,9 +432,16 @@ def _write_shard(path: Path, group: list[_Entry], signature: str, params: dict, 
                 # HoloMotion's v2 packer takes the root from body 0 (the pelvis) of the body arrays.
                 arrays["ref_root_pos"] = z["ref_global_translation"][:, 0]
                 arrays["ref_root_rot"] = z["ref_global_rotation_quat"][:, 0]
+                meta = read_json_array(e.path, z["metadata"])
+                if ANG_VEL_KEY in params and meta.get(ANG_VEL_KEY) != params[ANG_VEL_KEY]:
+                    # Stored in another convention, or one the file does not name: derive them again.
+                    quat = rot.xyzw_to_wxyz(z["ref_global_rotation_quat"].astype(np.float64))
+                    omega = rot.angular_velocity_world(quat, 1.0 / float(meta["motion_fps"]), params[ANG_VEL_KEY])
+                    arrays["ref_global_angular_velocity"] = omega.astype(np.float32)
                 for name in names:
                     ds[name][cursor:cursor + e.length] = arrays[name]
-                metas.append(json.dumps(_npz_metadata(e.path, source), sort_keys=True, ensure_ascii=False))
+                metas.append(json.dumps(_stored_metadata(meta, source, params), sort_keys=True,
+                                        ensure_ascii=False))
                 starts.append(cursor)
                 cursor += e.length
             g = f.create_group("clips")
@@ -439,7 +468,7 @@ def _manifest(base: dict | None, new_shards: list[tuple[dict, list[_Entry]]], pa
                 "motion_key": e.motion_key, "motion_key_id": e.motion_key_id, "shard": index,
                 "clip_idx": clip_idx, "start": cursor, "length": e.length,
                 "available_arrays": list(array_names(params["with_bodies"])),
-                "metadata": _npz_metadata(e.path, source),
+                "metadata": _npz_metadata(e.path, source, params),
                 "npz_sha256": new_inputs[e.motion_key].sha256,
             }
             cursor += e.length
@@ -509,6 +538,8 @@ def _readable(path: Path) -> None:
 
 def _options_text(params: dict) -> str:
     bodies = "stored" if params["with_bodies"] else "not stored"
+    if params["with_bodies"]:
+        bodies += f" (angular velocity {params[ANG_VEL_KEY]})"
     return f"compression {params['compression']}, bodies {bodies}"
 
 

@@ -161,16 +161,27 @@ def quat_angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
 
 
-def angular_velocity_world(quat: np.ndarray, dt: float) -> np.ndarray:
+# How an angular velocity is derived from a quaternion track (see `angular_velocity_world`).
+ANG_VEL_CONVENTIONS = ("forward", "central")
+
+
+def angular_velocity_world(quat: np.ndarray, dt: float, convention: str) -> np.ndarray:
     """World-frame angular velocity (T, ..., 3) rad/s from a quaternion track (T, ..., 4).
 
-    Central differences of the quaternion log, q_{t+1} ⊗ q_{t-1}* over 2 dt, one-sided at the ends;
-    never Euler angles, so nothing blows up at gimbal lock.
+    `convention` "forward" (HoloMotion's training loader): log(q_{t+1} ⊗ q_t*) / dt, zero on the last frame;
+    "central": log(q_{t+1} ⊗ q_{t-1}*) / 2dt, one-sided at the ends. Both use the quaternion log, never Euler
+    angles, so nothing blows up at gimbal lock.
     """
+    if convention not in ANG_VEL_CONVENTIONS:
+        raise ValueError(f"angular velocity convention must be one of {', '.join(ANG_VEL_CONVENTIONS)}, "
+                         f"got {convention!r}")
     T = quat.shape[0]
+    omega = np.zeros(quat.shape[:-1] + (3,), dtype=np.float64)
     if T < 2:
-        return np.zeros(quat.shape[:-1] + (3,), dtype=np.float64)
-    omega = np.empty(quat.shape[:-1] + (3,), dtype=np.float64)
+        return omega
+    if convention == "forward":
+        omega[:-1] = quat_to_rotvec(quat_mul(quat[1:], quat_conj(quat[:-1]))) / dt
+        return omega
     if T > 2:
         omega[1:-1] = quat_to_rotvec(quat_mul(quat[2:], quat_conj(quat[:-2]))) / (2.0 * dt)
     omega[0] = quat_to_rotvec(quat_mul(quat[1], quat_conj(quat[0]))) / dt

@@ -232,7 +232,8 @@ def kinematic_scores(fps: float, root_pos: np.ndarray, root_quat: np.ndarray, po
     dt = 1.0 / fps
     T = root_pos.shape[0]
     root_vel = rot.central_diff(root_pos, dt)
-    root_ang = rot.angular_velocity_world(rot.quat_normalize(root_quat), dt)
+    # Central, like the linear speeds beside it (the thresholds were set on it): a score measures the motion.
+    root_ang = rot.angular_velocity_world(rot.quat_normalize(root_quat), dt, "central")
     body_vel = rot.central_diff(points, dt)
     body_speed = np.sqrt(np.einsum("tpk,tpk->tp", body_vel, body_vel))
     if abs(fps - config.jerk_fps) > 1e-6:

@@ -25,7 +25,11 @@ def test_velocities_from_quaternion_differences():
     rate, vel = np.array([0.3, -0.2, 1.5]), np.array([0.5, 0.1, 0.0])
     m = spinning_motion(rate=rate, vel=vel)
     b = compute_body_states(m)
-    np.testing.assert_allclose(b.body_ang_vel_w[:, 0], np.tile(rate, (m.num_frames, 1)), atol=1e-9)
+    # Default (HoloMotion's forward difference): exact up to the last frame, which has no next one and is 0.
+    np.testing.assert_allclose(b.body_ang_vel_w[:-1, 0], np.tile(rate, (m.num_frames - 1, 1)), atol=1e-9)
+    np.testing.assert_array_equal(b.body_ang_vel_w[-1], 0.0)
+    central = compute_body_states(m, ang_vel="central").body_ang_vel_w[:, 0]
+    np.testing.assert_allclose(central, np.tile(rate, (m.num_frames, 1)), atol=1e-9)
     np.testing.assert_allclose(b.body_lin_vel_w[:, 0], np.tile(vel, (m.num_frames, 1)), atol=1e-9)
     t = np.arange(m.num_frames) / m.fps
     np.testing.assert_allclose(b.dof_vel[1:-1, 0], 0.1 * np.cos(t[1:-1]), atol=1e-3)
