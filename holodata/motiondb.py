@@ -8,9 +8,9 @@ A database is a folder with `manifest.json` and `shards/holomotion_NNN.h5` in Ho
 so a database built by either tool opens in the other.
 
 Opening a database checks every shard against the sha256 its manifest records (`holodata.integrity`: hashed
-once per file state, so a re-open is cheap) and refuses a damaged one. `MotionDB` opens shards read-only and
-lazily, keeps a few handles per process (reopened after a fork, so it is safe in data-loader workers) and
-bounds HDF5's chunk cache per handle. Everything it returns is w x y z.
+once per file state, so a re-open is cheap) and refuses a damaged one. `MotionDB` opens shards read-only with
+HoloMotion's flags (`open_shard`) and lazily, keeps a few handles per process (reopened after a fork, so it is
+safe in data-loader workers) and bounds HDF5's chunk cache per handle. Everything it returns is w x y z.
 """
 
 from __future__ import annotations
@@ -93,6 +93,16 @@ def read_manifest(db_dir: str | os.PathLike) -> dict:
             or not isinstance(manifest.get("clips"), dict):
         raise HoloError(path, "manifest lacks 'hdf5_shards' (list) or 'clips' (object)")
     return manifest
+
+
+def open_shard(path: str | os.PathLike, **cache) -> h5py.File:
+    """A shard opened read-only the way HoloMotion's loader opens it (`libver="latest", swmr=True`): HDF5
+    refuses a second handle on an open file with another SWMR flag, so holo and HoloMotion's reader can share
+    one process only with the same flags. `cache`: h5py's rdcc_* options."""
+    try:
+        return h5py.File(path, "r", libver="latest", swmr=True, **cache)
+    except OSError as e:
+        raise HoloError(path, f"cannot open shard ({e})") from None
 
 
 def manifest_source(manifest: dict, db_dir: Path) -> str | None:
@@ -402,11 +412,8 @@ class MotionDB:
             self._handles.move_to_end(shard)
             return entry[1]
         path = self.shard_files[shard]
-        try:
-            # Slots: a prime well above the number of chunks that fit in the cache (HDF5's advice).
-            h = h5py.File(path, "r", rdcc_nbytes=self._cache_bytes, rdcc_nslots=10007, rdcc_w0=0.75)
-        except OSError as e:
-            raise HoloError(path, f"cannot open shard ({e})") from None
+        # Slots: a prime well above the number of chunks that fit in the cache (HDF5's advice).
+        h = open_shard(path, rdcc_nbytes=self._cache_bytes, rdcc_nslots=10007, rdcc_w0=0.75)
         missing = [a for a in self.array_names if a not in h]
         if missing:
             h.close()

@@ -44,6 +44,7 @@ from holodata.motiondb import (
     SHARD_DIR,
     SHARD_NAME,
     SOURCE_KEY,
+    open_shard,
     read_manifest,
 )
 from holodata.npzio import load_npz, read_json_array
@@ -399,9 +400,9 @@ def _existing_signatures(shard_dir: Path, skip: set[str]) -> dict[str, str]:
         if not _SHARD_RE.match(f.name) or f.name in skip:
             continue
         try:
-            with h5py.File(f, "r") as h:
+            with open_shard(f) as h:
                 sig = h.attrs.get("holo_signature")
-        except OSError:
+        except HoloError:
             continue
         if isinstance(sig, str):
             out.setdefault(sig, f.name)

@@ -116,3 +116,22 @@ def test_motiondb_fk_and_stored_bodies_follow_the_chosen_convention(tmp_path):
         np.testing.assert_array_equal(d.clip(0).bodies.body_ang_vel_w, omega)
     with pytest.raises(ValueError, match="convention must be one of forward, central"):
         rot.angular_velocity_world(m.root_quat_w, dt, "backward")
+
+
+def test_one_process_opens_a_shard_through_holomotions_flags_and_motiondb(tmp_path):
+    import h5py
+
+    npz = write_holomotion_npz(tmp_path / "clips" / "twist.npz", twisting_motion(40))
+    db = tmp_path / "db"
+    pack([npz], db, validate=False)
+    shard = db / "shards" / "holomotion_000.h5"
+    # HoloMotion's h5_dataloader opens shards read-only with libver="latest", swmr=True.
+    with h5py.File(shard, "r", libver="latest", swmr=True) as theirs:
+        with MotionDB(db) as ours:
+            np.testing.assert_array_equal(ours.clip_arrays(0)["ref_dof_pos"], theirs["ref_dof_pos"][:])
+    with MotionDB(db) as ours:  # and the other way round
+        ours.clip_arrays(0)
+        with h5py.File(shard, "r", libver="latest", swmr=True) as theirs:
+            np.testing.assert_array_equal(theirs["ref_root_pos"][:], ours.clip_arrays(0)["ref_root_pos"])
+        # A pack over the open database still recognises its shard (nothing rewritten).
+        assert pack([npz], db, validate=False).up_to_date
