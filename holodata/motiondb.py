@@ -182,6 +182,13 @@ class MotionDB:
         self._pid = os.getpid()
         self._lengths = np.array([c.length for c in self.clips], dtype=np.int64)
         self._index = {c.motion_key: c.index for c in self.clips}
+        # HoloMotion's packer files a clip under "<input folder>_<stem>" and keeps the bare stem in its
+        # metadata's motion_key: either name finds it.
+        self._aliases: dict[str, list[int]] = {}
+        for c in self.clips:
+            alias = c.metadata.get("motion_key")
+            if isinstance(alias, str) and alias != c.motion_key:
+                self._aliases.setdefault(alias, []).append(c.index)
 
     # --- the catalogue of clips -------------------------------------------------------------------------
     @property
@@ -210,10 +217,19 @@ class MotionDB:
         return out
 
     def clip_info(self, clip: int | str) -> ClipInfo:
+        """A clip by index, manifest key or metadata motion_key. A manifest key always names its own clip; a
+        motion_key that several clips share (and that is no manifest key) is refused as ambiguous."""
         if isinstance(clip, str):
-            if clip not in self._index:
-                raise HoloError(self.path, f"no clip named {clip!r}")
-            return self.clips[self._index[clip]]
+            if clip in self._index:
+                return self.clips[self._index[clip]]
+            found = self._aliases.get(clip, [])
+            if len(found) > 1:
+                keys = ", ".join(self.clips[i].motion_key for i in found[:3]) + (", ..." if len(found) > 3 else "")
+                raise HoloError(self.path, f"{clip!r} is the motion_key of {len(found)} clips ({keys}); "
+                                "name one by its manifest key")
+            if not found:
+                raise HoloError(self.path, f"no clip named {clip!r} (by manifest key or metadata motion_key)")
+            return self.clips[found[0]]
         if not 0 <= clip < len(self.clips):
             raise HoloError(self.path, f"clip index {clip} out of range (database has {len(self.clips)})")
         return self.clips[clip]

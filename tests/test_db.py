@@ -28,6 +28,7 @@ from holodata.npzio import json_array, load_npz, save_npz
 from holodata.pack import pack, parse_size
 from holodata.robot import g1
 from tests.conftest import SHARED_DATA, requires_shared
+from tests.holomotion_layout import holomotion_db
 
 pytestmark = requires_shared
 runner = CliRunner()
@@ -214,46 +215,9 @@ def test_a_database_reads_in_forked_and_spawned_workers(real_db):
     _FORKED_DB = None
 
 
-def _holomotion_db(root: Path, clips: dict[str, int]) -> None:
-    """A database exactly as HoloMotion's pack_hdf5_v2 writes it (one shard per clip here)."""
-    spec = g1()
-    shards_dir = root / "shards"
-    shards_dir.mkdir(parents=True)
-    manifest = {"version": 1, "root": str(root), "hdf5_shards": [], "clips": {}, "motion_keys": list(clips),
-                "dof_names": list(spec.joint_names), "body_names": list(spec.body_names),
-                "extended_body_names": list(spec.body_names),
-                "array_names": ["ref_dof_pos", "ref_root_pos", "ref_root_rot"], "chunks_t": 1024,
-                "compression": "lzf", "shard_target_mode": "uncompressed_nbytes", "shard_target_bytes": 1 << 31}
-    for i, (key, T) in enumerate(clips.items()):
-        t = np.arange(T) / 50.0
-        yaw = 0.3 * t
-        dof = spec.default_dof_pos + 0.2 * np.sin(2 * np.pi * 0.5 * t)[:, None]
-        root_pos = np.stack([0.5 * t, 0.1 * t, np.full(T, 0.78)], axis=1)
-        quat_xyzw = np.stack([np.zeros(T), np.zeros(T), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1)
-        name = f"holomotion_{i:03d}.h5"
-        with h5py.File(shards_dir / name, "w") as h:
-            for ds, arr in (("ref_dof_pos", dof), ("ref_root_pos", root_pos), ("ref_root_rot", quat_xyzw)):
-                d = h.create_dataset(ds, shape=(0, arr.shape[1]), maxshape=(None, arr.shape[1]),
-                                     chunks=(1024, arr.shape[1]), compression="lzf", dtype=np.float32,
-                                     shuffle=True)
-                d.resize((T, arr.shape[1]))
-                d[0:T, ...] = arr.astype(np.float32)
-            meta = {"motion_key": key, "motion_fps": 50.0, "num_frames": T}
-            g = h.create_group("clips")
-            g.create_dataset("start", data=np.asarray([0], dtype=np.int64))
-            g.create_dataset("length", data=np.asarray([T], dtype=np.int64))
-            g.create_dataset("motion_key_id", data=np.asarray([i], dtype=np.int64))
-            g.create_dataset("metadata_json",
-                             data=np.asarray([json.dumps(meta)], dtype=h5py.string_dtype("utf-8")))
-        manifest["hdf5_shards"].append({"file": f"shards/{name}", "num_clips": 1, "num_frames": T})
-        manifest["clips"][key] = {"motion_key": key, "shard": i, "clip_idx": 0, "start": 0, "length": T,
-                                  "available_arrays": manifest["array_names"], "metadata": meta}
-    (root / "manifest.json").write_text(json.dumps(manifest, indent=2))
-
-
 def test_a_holomotion_database_opens_and_samples_with_fk(tmp_path):
     root = tmp_path / "hm"
-    _holomotion_db(root, {"walk_a": 400, "walk_b": 120})
+    holomotion_db(root, {"walk_a": 400, "walk_b": 120})
     with MotionDB(root) as db:
         assert [c.motion_key for c in db.clips] == ["walk_a", "walk_b"] and not db.has_bodies
         assert db.sources() == {"unknown": 2}  # no dataset id: HoloMotion's loader calls it that too

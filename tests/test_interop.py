@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 
 from holodata import rotations as rot
+from holodata.errors import HoloError
 from holodata.holonpz import write_holomotion_npz
 from holodata.motion import RobotMotion, compute_body_states
 from holodata.motiondb import MotionDB
 from holodata.pack import pack
 from holodata.robot import g1
+from tests.holomotion_layout import holomotion_db
 
 FPS = 50.0
 
@@ -135,3 +137,20 @@ def test_one_process_opens_a_shard_through_holomotions_flags_and_motiondb(tmp_pa
             np.testing.assert_array_equal(theirs["ref_root_pos"][:], ours.clip_arrays(0)["ref_root_pos"])
         # A pack over the open database still recognises its shard (nothing rewritten).
         assert pack([npz], db, validate=False).up_to_date
+
+
+def test_clips_are_found_by_manifest_key_or_metadata_motion_key(tmp_path):
+    root = tmp_path / "hm"
+    holomotion_db(root, {"lafan/walk1_subject1": 60, "lafan/dance": 60, "cmu/dance": 60, "cmu/run": 60})
+    with MotionDB(root) as db:
+        assert [c.motion_key for c in db.clips] == ["lafan_walk1_subject1", "lafan_dance", "cmu_dance", "cmu_run"]
+        assert db.clip_info("walk1_subject1").motion_key == "lafan_walk1_subject1"  # the metadata's name
+        assert db.clip_info("lafan_walk1_subject1").index == 0  # the manifest's
+        assert db.clip("run").num_frames == 60
+        assert db.clip_info("cmu_dance").index == 2
+        with pytest.raises(HoloError) as e:
+            db.clip("dance")
+        assert str(e.value) == (f"{root}: 'dance' is the motion_key of 2 clips (lafan_dance, cmu_dance); name one "
+                                "by its manifest key")
+        with pytest.raises(HoloError, match="no clip named 'jump'"):
+            db.clip("jump")
