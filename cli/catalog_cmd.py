@@ -13,6 +13,7 @@ from rich.table import Table
 from cli.common import console, fail, print_json, progress, stdout
 from holodata.catalog import query, query_sql, read_catalog, summarize, verify_catalog, verify_database
 from holodata.errors import HoloError, atomic_write
+from holodata.integrity import record_checksums
 from holodata.motiondb import MANIFEST, MotionDB
 from holodata.sources import load_sources
 
@@ -161,38 +162,67 @@ def _cell(v) -> str:
     return "" if v is None else escape(str(v))
 
 
+# `verify` on a database whose shards have no recorded sha256: nothing was checked, which is not "intact".
+EXIT_NOTHING_RECORDED = 3
+
+
 @catalog_app.command("verify")
 def verify(
     path: Path = typer.Argument(..., help="A catalog .parquet, or a database folder."),
+    record: bool = typer.Option(False, "--record", help="For a database whose manifest records no sha256 "
+                                "(HoloMotion's packer): hash its shards into holo_checksums.json beside the "
+                                "manifest, touching none of its files; later verifies check against it."),
     json_out: bool = typer.Option(False, "--json", help="Print the problems as JSON."),
 ) -> None:
     """Recompute sha256 of every artifact the catalog lists (or every shard of a database) and name
-    each missing or changed one. Exit 1 when any is.
+    each missing or changed one. Exit 1 when any is; exit 3 when a database has shards with no sha256
+    recorded, so there is nothing to verify them against (record them with --record).
 
     Examples:
 
       holo catalog verify out/catalog.parquet
 
       holo catalog verify out/db
+
+      holo catalog verify theirs/db --record
     """
+    unrecorded: tuple[str, ...] = ()
     try:
         with progress(quiet=json_out) as bar:
-            task = bar.add_task("verify", total=None)
+            task = bar.add_task("record" if record else "verify", total=None)
             report = lambda done, total: bar.update(task, completed=done, total=total)  # noqa: E731
-            if path.is_dir():
-                checked, problems = verify_database(path, report)
+            if record:
+                if not path.is_dir():
+                    raise HoloError(path, "--record takes a database folder")
+                sidecar, n = record_checksums(path, report)
+            elif path.is_dir():
+                checked, problems, unrecorded = verify_database(path, report)
             else:
                 checked, problems = verify_catalog(path, report)
     except HoloError as e:
         fail(e)
+    if record:
+        if json_out:
+            print_json({"recorded": n, "sidecar": str(sidecar)})
+        else:
+            console.print(f"recorded the sha256 of {n} shard(s) in {escape(str(sidecar))}; the database's own "
+                          "files are unchanged", highlight=False, soft_wrap=True)
+        return
     if json_out:
-        print_json({"checked": checked, "problems": [vars(p) for p in problems]})
+        print_json({"checked": checked, "problems": [vars(p) for p in problems], "unrecorded": list(unrecorded)})
     else:
         for p in problems:
             console.print(escape(p.line()), style="red", highlight=False, soft_wrap=True)
+        if unrecorded:
+            console.print(f"{escape(str(path))}: {len(unrecorded)} shard(s) have no recorded sha256 (HoloMotion's "
+                          "packer records none), so there is nothing to verify them against; record them with "
+                          f"holo catalog verify --record {escape(str(path))}", style="yellow", highlight=False,
+                          soft_wrap=True)
         console.print(f"{checked} file(s) hashed, {len(problems)} problem(s)")
     if problems:
         raise typer.Exit(1)
+    if unrecorded:
+        raise typer.Exit(EXIT_NOTHING_RECORDED)
 
 
 def register(app: typer.Typer) -> None:

@@ -319,18 +319,20 @@ def query_sql(table: pa.Table, sql: str) -> pa.Table:
 
 @dataclass(frozen=True)
 class ArtifactProblem:
-    """An artifact that is not as recorded: `kind` is 'missing' or 'changed'."""
+    """An artifact that is not as recorded: `kind` is 'missing', 'changed', or 'unusable' (a record that
+    cannot be checked against, `reason` says why)."""
 
     path: str
     kind: str
     expected_sha256: str
     actual_sha256: str | None
     clip_ids: tuple[str, ...]
+    reason: str = ""
 
     def line(self) -> str:
         who = ", ".join(self.clip_ids[:3]) + (f" and {len(self.clip_ids) - 3} more" if len(self.clip_ids) > 3
                                               else "")
-        what = "missing" if self.kind == "missing" else \
+        what = {"missing": "missing", "unusable": self.reason}.get(self.kind) or \
             f"changed (sha256 {self.actual_sha256[:12]}…, recorded {self.expected_sha256[:12]}…)"
         return f"{self.path}: {what}" + (f" [{who}]" if who else "")
 
@@ -384,12 +386,15 @@ def verify_catalog(path: str | os.PathLike, progress=None) -> tuple[int, list[Ar
     return len(expected), problems
 
 
-def verify_database(db_dir: str | os.PathLike, progress=None) -> tuple[int, list[ArtifactProblem]]:
-    """Check every shard of a motion database against the size and sha256 in its manifest.
+def verify_database(db_dir: str | os.PathLike, progress=None) \
+        -> tuple[int, list[ArtifactProblem], tuple[str, ...]]:
+    """Check every shard of a motion database against the size and sha256 its manifest records, or else the
+    checksum sidecar `holo catalog verify --record` wrote (`holodata.integrity`).
 
-    Shards without a recorded sha256 (databases written by HoloMotion's own packer) are checked for
-    presence only. Returns (number of shards hashed, problems).
+    Returns (number of shards hashed, problems, shards with no sha256 recorded anywhere: those of a database
+    from HoloMotion's own packer, checked for presence only).
     """
+    from holodata.integrity import recorded_shards
     from holodata.motiondb import read_manifest
 
     db_dir = Path(db_dir)
@@ -397,11 +402,14 @@ def verify_database(db_dir: str | os.PathLike, progress=None) -> tuple[int, list
     clips_of: dict[int, list[str]] = {}
     for key, c in manifest["clips"].items():
         clips_of.setdefault(int(c.get("shard", 0)), []).append(key)
-    problems, hashed = [], 0
+    recorded, sidecar_problems = recorded_shards(db_dir, manifest)
+    problems = [ArtifactProblem(str(p.relative_to(db_dir)), "unusable", "", None, (), why)
+                for p, why in sidecar_problems]
+    hashed, unrecorded = 0, []
     shards = manifest["hdf5_shards"]
     for i, s in enumerate(shards):
         f = db_dir / s["file"]
-        h = s.get("sha256")
+        h = recorded.get(s["file"], {}).get("sha256")
         clips = tuple(clips_of.get(i, ()))
         if not f.is_file():
             problems.append(ArtifactProblem(s["file"], "missing", h or "", None, clips))
@@ -410,6 +418,8 @@ def verify_database(db_dir: str | os.PathLike, progress=None) -> tuple[int, list
             actual = sha256_file(f)
             if actual != h:
                 problems.append(ArtifactProblem(s["file"], "changed", h, actual, clips))
+        else:
+            unrecorded.append(s["file"])
         if progress:
             progress(i + 1, len(shards))
-    return hashed, problems
+    return hashed, problems, tuple(unrecorded)

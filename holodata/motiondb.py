@@ -27,11 +27,10 @@ import numpy as np
 
 from holodata import rotations as rot
 from holodata.errors import HoloError
-from holodata.integrity import verify_shards
+from holodata.integrity import MANIFEST, verify_shards
 from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, Kinematics, RobotMotion
 from holodata.robot import RobotSpec, g1
 
-MANIFEST = "manifest.json"
 SHARD_DIR = "shards"
 SHARD_NAME = "holomotion_{:03d}.h5"
 MANIFEST_VERSION = 1  # HoloMotion's manifest version; holo's additions live under "holo"

@@ -33,7 +33,7 @@ import numpy as np
 from holodata import rotations as rot
 from holodata.errors import HoloError, atomic_write, sha256_file, write_text_atomic
 from holodata.holonpz import read_holomotion_npz
-from holodata.integrity import corruption_error, shard_problems
+from holodata.integrity import SIDECAR, corruption_error, shard_problems
 from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL
 from holodata.motiondb import (
     BODY_ARRAYS,
@@ -517,9 +517,11 @@ def _shards_present(db: Path, manifest: dict) -> bool:
 
 
 def _remove_unlisted(db: Path, manifest: dict) -> None:
-    """Delete shards no manifest lists and temporaries of killed runs (only names pack itself writes)."""
+    """Delete shards no manifest lists, temporaries of killed runs (only names pack itself writes) and the
+    checksum sidecar of a foreign database packed over (holo's manifest records the hashes itself)."""
     for f in db.glob(f".{MANIFEST}.*.tmp"):
         f.unlink()
+    (db / SIDECAR).unlink(missing_ok=True)
     shard_dir = db / SHARD_DIR
     if not shard_dir.is_dir():
         return

@@ -228,7 +228,7 @@ def test_a_holomotion_database_opens_and_samples_with_fk(tmp_path):
         np.testing.assert_allclose(w["body_pos_w"][:, :, 0], w["root_pos_w"], atol=1e-6)  # pelvis = root
         np.testing.assert_allclose(np.abs((w["body_quat_w"][:, :, 0] * w["root_quat_w"]).sum(-1)), 1.0, atol=1e-6)
         np.testing.assert_allclose(w["body_lin_vel_w"][:, 5:-5, 0, 0], 0.5, atol=1e-4)
-    assert verify_database(root) == (0, [])  # HoloMotion records no hashes: presence only
+    assert verify_database(root) == (0, [], ('shards/holomotion_000.h5', 'shards/holomotion_001.h5'))
     result = runner.invoke(app, ["catalog", "show", str(root), "--json"])
     assert result.exit_code == 0 and json.loads(result.stdout.splitlines()[-1])["clips"] == 2
 

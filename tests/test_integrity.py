@@ -3,6 +3,7 @@ command that opens it, with one line naming the shard, even when the file's mtim
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from pathlib import Path
@@ -18,6 +19,7 @@ from holodata.errors import HoloError
 from holodata.motiondb import MotionDB, read_manifest
 from holodata.npzio import load_npz
 from holodata.pack import pack
+from tests.holomotion_layout import holomotion_db
 from tests.test_db import synthetic_npz
 
 runner = CliRunner()
@@ -101,3 +103,43 @@ def test_a_rebuild_rewrites_a_damaged_shard(tmp_path):
         for clip in clips[:2]:
             np.testing.assert_array_equal(d.clip_arrays(clip.stem)["ref_dof_pos"], load_npz(clip)["ref_dof_pos"])
 
+
+
+def test_a_foreign_database_has_nothing_to_verify_until_its_checksums_are_recorded(tmp_path):
+    db = tmp_path / "hm"
+    holomotion_db(db, {"walk_a": 120, "walk_b": 80})
+    files = sorted(p for p in db.rglob("*") if p.is_file())
+    before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in files}
+    res = runner.invoke(app, ["catalog", "verify", str(db)])
+    assert res.exit_code == 3, res.output
+    assert f"{db}: 2 shard(s) have no recorded sha256" in res.output and "nothing to verify them against" in \
+        res.output and f"holo catalog verify --record {db}" in res.output
+    res = runner.invoke(app, ["catalog", "verify", str(db), "--record", "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout.splitlines()[-1]) == {"recorded": 2, "sidecar": str(db / integrity.SIDECAR)}
+    assert {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in files} == before  # its own files untouched
+    res = runner.invoke(app, ["catalog", "verify", str(db)])
+    assert res.exit_code == 0 and "2 file(s) hashed, 0 problem(s)" in res.output, res.output
+    res = runner.invoke(app, ["catalog", "verify", str(db), "--record"])
+    assert res.exit_code == 1 and "already records" in one_line(res.output)
+
+    shard = db / "shards" / "holomotion_001.h5"
+    flip(shard, "chunk", keep_mtime=True)
+    res = runner.invoke(app, ["catalog", "verify", str(db)])
+    assert res.exit_code == 1 and "shards/holomotion_001.h5: changed" in res.output, res.output
+    with pytest.raises(HoloError, match=f"corrupted: .*{integrity.SIDECAR} records"):
+        MotionDB(db)
+    flip(shard, "chunk", keep_mtime=True)  # flipped back
+    MotionDB(db).close()
+
+    # Packed again in place (a new manifest): the recorded sums are not taken for the new database's.
+    (db / "manifest.json").write_text((db / "manifest.json").read_text() + "\n")
+    with pytest.raises(HoloError, match=f"manifest.json: changed since its checksums were recorded in "
+                                        f"{integrity.SIDECAR}"):
+        MotionDB(db)
+    res = runner.invoke(app, ["catalog", "verify", str(db)])
+    assert res.exit_code == 1 and "changed since its checksums were recorded" in res.output, res.output
+    # holo packing over it records the hashes in its own manifest and drops the sidecar.
+    pack([synthetic_npz(tmp_path / "c.npz", 100, 0)], db, validate=False)
+    assert not (db / integrity.SIDECAR).exists()
+    MotionDB(db).close()
