@@ -16,24 +16,24 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-# One module per stage; each exposes `register(app)`.
+# One module per stage; each exposes `register(app)`. Relative: the package is installed as `holo_cli`.
 COMMAND_MODULES = [
-    "cli.robot_cmd",
-    "cli.convert_cmd",
-    "cli.validate_cmd",
-    "cli.score_cmd",
-    "cli.pack_cmd",
-    "cli.catalog_cmd",
-    "cli.pipeline_cmd",
-    "cli.import_cmd",
-    "cli.retarget_cmd",
-    "cli.export_cmd",
-    "cli.train_cmd",
-    "cli.eval_cmd",
+    ".robot_cmd",
+    ".convert_cmd",
+    ".validate_cmd",
+    ".score_cmd",
+    ".pack_cmd",
+    ".catalog_cmd",
+    ".pipeline_cmd",
+    ".import_cmd",
+    ".retarget_cmd",
+    ".export_cmd",
+    ".train_cmd",
+    ".eval_cmd",
 ]
 
 for _name in COMMAND_MODULES:
-    importlib.import_module(_name).register(app)
+    importlib.import_module(_name, __package__).register(app)
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:

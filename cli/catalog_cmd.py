@@ -10,12 +10,13 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, fail, print_json, progress, stdout
 from holodata.catalog import query, query_sql, read_catalog, summarize, verify_catalog, verify_database
 from holodata.errors import HoloError, atomic_write
 from holodata.integrity import record_checksums
 from holodata.motiondb import MANIFEST, MotionDB
-from holodata.sources import load_sources
+from holodata.sources import default_catalog_dir, load_sources
+
+from .common import console, fail, print_json, progress, stdout
 
 catalog_app = typer.Typer(help="Inspect and verify clip catalogs (Parquet), motion databases and the "
                           "source manifests in catalogs/.", no_args_is_help=True)
@@ -25,7 +26,8 @@ DEFAULT_COLUMNS = ("clip_id", "source_dataset", "decision", "score", "duration_s
 
 @catalog_app.command("show")
 def show(
-    path: Path = typer.Argument(..., help="A catalog .parquet, a database folder, or catalogs/ (or one .toml)."),
+    path: Path = typer.Argument(None, help="A catalog .parquet, a database folder, or a folder of source "
+                                "manifests (or one .toml); default: the report's sources installed with holo."),
     json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
     """Summarise by source: clips, hours and accepted share (catalog), clips and hours (database), or the
@@ -37,10 +39,12 @@ def show(
 
       holo catalog show out/db
 
-      holo catalog show catalogs/
+      holo catalog show
     """
     try:
-        if path.is_dir() and (path / MANIFEST).is_file():
+        if path is None:
+            _show_sources(default_catalog_dir(), json_out)
+        elif path.is_dir() and (path / MANIFEST).is_file():
             _show_db(path, json_out)
         elif path.suffix == ".toml" or path.is_dir():
             _show_sources(path, json_out)
@@ -103,7 +107,9 @@ def _show_sources(path: Path, json_out: bool) -> None:
                                                   else f"[red]{s.local_path} (missing)")
         t.add_row(s.id, s.suite, s.role, f"{s.expected_hours:g}", s.licence, local)
     stdout.print(t)
-    console.print("point a source at a local copy with HOLO_SOURCE_<ID>=/path or catalogs/local.toml")
+    console.print(f"{len(sources)} sources from {escape(str(path))}; point one at a local copy with "
+                  "HOLO_SOURCE_<ID>=/path, or \\[paths] in catalogs/local.toml or the file HOLO_SOURCES_LOCAL names",
+                  highlight=False, soft_wrap=True)
 
 
 @catalog_app.command("query")

@@ -7,11 +7,12 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from cli.common import console, expand_inputs, print_json, run_batch
 from holodata.convert import FORMATS, convert_file
 from holodata.holonpz import write_holomotion_npz
 from holodata.inputs import output_clashes
 from holodata.robot import g1
+
+from .common import console, expand_inputs, print_json, run_batch
 
 
 def convert(

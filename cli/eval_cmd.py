@@ -11,8 +11,9 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, fail, print_json, progress, stdout
 from holodata.errors import HoloError
+
+from .common import console, fail, print_json, progress, stdout
 
 
 def _fmt(value, digits: int) -> str:
@@ -47,8 +48,8 @@ def eval_(
     noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Training's actor observation noise.")] \
         = False,
     dump: Annotated[bool, typer.Option("--dump/--no-dump", help="Write rollout NPZ dumps.")] = True,
-    catalogs: Annotated[Path | None, typer.Option("--catalogs", help="Catalog folder (default: catalogs/).")] \
-        = None,
+    catalogs: Annotated[Path | None, typer.Option("--catalogs", help="Catalog folder (default: the report's, "
+                                                  "installed with holo).")] = None,
     robot_xml: Annotated[str | None, typer.Option("--robot-xml", help="G1 MJCF instead of menagerie's.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON (last line).")] = False,
 ) -> None:

@@ -7,8 +7,9 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, fail, print_json, stdout
 from holodata.errors import HoloError, atomic_write
+
+from .common import console, fail, print_json, stdout
 
 policy_app = typer.Typer(help="The MoE Transformer policy.", no_args_is_help=True)
 

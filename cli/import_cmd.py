@@ -7,10 +7,11 @@ from pathlib import Path
 
 import typer
 
-from cli.common import console, expand_inputs, print_json, run_batch
 from holodata.human import save_human
 from holodata.importer import FORMATS, SUFFIXES, import_file
 from holodata.inputs import output_clashes
+
+from .common import console, expand_inputs, print_json, run_batch
 
 
 def import_motions(

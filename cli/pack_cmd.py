@@ -7,11 +7,12 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from cli.common import console, expand_inputs, fail, print_json, progress
 from holodata.errors import HoloError
 from holodata.motion import DEFAULT_ANG_VEL
 from holodata.pack import COMPRESSIONS, pack
 from holodata.robot import g1
+
+from .common import console, expand_inputs, fail, print_json, progress
 
 
 def pack_command(

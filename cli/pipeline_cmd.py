@@ -9,9 +9,10 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, fail, print_json, progress, stdout
 from holodata.errors import HoloError
 from holodata.pipeline import PipelineConfig, RunSummary, Source, collect_jobs, load_pipeline, run_pipeline
+
+from .common import console, fail, print_json, progress, stdout
 
 # `--data DIR` folders of the shared sample layout → catalog dataset and licence.
 SAMPLE_SOURCES = {

@@ -10,9 +10,10 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, error_line, expand_inputs, print_json, progress, stdout
 from holodata.inputs import output_clashes
 from holodata.retarget import retarget_file
+
+from .common import console, error_line, expand_inputs, print_json, progress, stdout
 
 JSON_KEYS = ("file", "ok", "skipped", "frames", "seconds", "frames_per_s", "ik_frames_per_s", "mean_err_mm",
              "max_err_mm", "limit_violations", "max_penetration_m", "self_collision_frames", "out", "error")

@@ -5,9 +5,10 @@ from __future__ import annotations
 import typer
 from rich.table import Table
 
-from cli.common import fail, print_json, stdout
 from holodata.errors import HoloError
 from holodata.robot import g1
+
+from .common import fail, print_json, stdout
 
 robot_app = typer.Typer(help="The robot model.", no_args_is_help=True)
 

@@ -8,10 +8,11 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from cli.common import console, expand_inputs, fail, print_json, run_batch, stdout
 from holodata.errors import HoloError, atomic_write
 from holodata.robot import g1
 from holodata.score import ScoreConfig, Scorer
+
+from .common import console, expand_inputs, fail, print_json, run_batch, stdout
 
 _COLOUR = {"accept": "green", "warn": "yellow", "reject": "red", "error": "red"}
 

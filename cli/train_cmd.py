@@ -8,8 +8,9 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, fail
 from holodata.errors import HoloError
+
+from .common import console, fail
 
 # Without a terminal (nohup, CI) the progress bar is off; print a line every this many iterations.
 LOG_EVERY = 10
@@ -42,7 +43,7 @@ def train(
 
     Example: holo train --db out/db --out runs/walk --iterations 100000 --minutes 30
 
-    Example: torchrun --nproc_per_node 2 -m cli.app train --db out/db --out runs/walk2
+    Example: torchrun --nproc_per_node 2 -m holo_cli.app train --db out/db --out runs/walk2
     """
     from holotrain.train import Trainer, load_config, open_source, resume_config
 

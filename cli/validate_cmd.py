@@ -9,10 +9,11 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, expand_inputs, print_json, run_batch, stdout
 from holodata.holonpz import read_holomotion_npz
 from holodata.robot import g1
 from holodata.validate import ValidateConfig, Validator
+
+from .common import console, expand_inputs, print_json, run_batch, stdout
 
 
 def validate(

@@ -2,11 +2,12 @@
 
 A source says what a dataset is (role, capture device, licence, where to get it, the report's duration);
 where the user keeps a copy is theirs to say: `HOLO_SOURCE_<ID>` or a local override file
-(`catalogs/local.toml`, or the file named by `HOLO_SOURCES_LOCAL`) with a `[paths]` table.
+(`catalogs/local.toml` in a clone, or the file named by `HOLO_SOURCES_LOCAL`) with a `[paths]` table.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +16,7 @@ from holodata.errors import HoloError
 from holodata.tomlfile import read_toml
 
 CATALOGS_ENV = "HOLO_CATALOGS"
+CATALOGS_PACKAGE = "holo_catalogs"  # how pyproject.toml installs catalogs/
 LOCAL_ENV = "HOLO_SOURCES_LOCAL"
 LOCAL_FILE = "local.toml"
 _FIELDS = ("id", "name", "component", "role", "capture_device", "licence", "url", "access", "expected_hours",
@@ -54,9 +56,15 @@ class Source:
 
 
 def default_catalog_dir() -> Path:
-    """`$HOLO_CATALOGS`, else the repository's `catalogs/` folder."""
+    """`$HOLO_CATALOGS`, else the manifests installed with holo (the repository's `catalogs/` folder, shipped
+    as the package `holo_catalogs`), else that folder of the source tree holodata runs from uninstalled."""
     env = os.environ.get(CATALOGS_ENV)
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "catalogs"
+    if env:
+        return Path(env)
+    spec = importlib.util.find_spec(CATALOGS_PACKAGE)
+    if spec is not None and spec.submodule_search_locations:
+        return Path(next(iter(spec.submodule_search_locations)))
+    return Path(__file__).resolve().parents[1] / "catalogs"
 
 
 def load_sources(catalog_dir: str | os.PathLike | None = None,
