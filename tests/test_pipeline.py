@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pyarrow.parquet as pq
 from typer.testing import CliRunner
@@ -84,6 +85,17 @@ def test_clips_in_the_database_carry_the_catalogs_source_and_licence_and_sample_
         assert (only["clip_index"] == amass).all()
         mixed = db.sample_windows(400, 20, rng, bodies=False, source_weights={"AMASS": 0.2, "MotionMillion": 0.8})
         assert 0.1 < (mixed["clip_index"] == amass).mean() < 0.3
+    # HoloMotion's side sees them too: its loader reads each clip's metadata from the manifest, and its packer
+    # writes each shard's clips/metadata_json, here read the way its loader opens shards.
+    db_dir = tmp_path / "run" / "db"
+    manifest = json.loads((db_dir / "manifest.json").read_text())
+    for key, clip in manifest["clips"].items():
+        want = (catalog[key]["source_dataset"], catalog[key]["licence"])
+        assert (clip["metadata"]["source_dataset"], clip["metadata"]["licence"]) == want
+        shard = db_dir / manifest["hdf5_shards"][clip["shard"]]["file"]
+        with h5py.File(shard, "r", libver="latest", swmr=True) as h:
+            meta = json.loads(h["clips/metadata_json"][clip["clip_idx"]])
+        assert (meta["source_dataset"], meta["licence"]) == want
 
 
 def test_bad_pipeline_files_are_refused(tmp_path):
