@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from holodata import rotations as rot
-from holodata.motion import RobotMotion, compute_body_states
+from holodata.motion import DEFAULT_ANG_VEL, RobotMotion, compute_body_states
 from holodata.robot import g1
 
 SHARED_WALK = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "g1_csv" / "walk1_subject1.csv"
@@ -50,7 +50,7 @@ def baseline(motion: RobotMotion) -> None:
         mujoco.mj_forward(model, data)
         pos[t], quat[t] = data.xpos, data.xquat
     np.gradient(pos, 1 / motion.fps, axis=0)
-    rot.angular_velocity_world(quat, 1 / motion.fps)
+    rot.angular_velocity_world(quat, 1 / motion.fps, DEFAULT_ANG_VEL)
 
 
 def best_of(fn, repeats: int = 3) -> float:
