@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from holodata import rotations as rot
+from holodata.errors import HoloError
 from holodata.robot import RobotSpec, build_kinematic_model, g1
 
 DEFAULT_FPS = 50.0
@@ -21,6 +22,14 @@ DEFAULT_FPS = 50.0
 DEFAULT_ANG_VEL = "forward"
 # The clip metadata key that names the convention of the stored `ref_global_angular_velocity`.
 ANG_VEL_KEY = "ang_vel_convention"
+
+
+def checked_ang_vel(convention: str) -> str:
+    """`convention` when it is an angular velocity convention, else a one-line `HoloError`."""
+    if convention not in rot.ANG_VEL_CONVENTIONS:
+        raise HoloError(None, f"angular velocity convention must be one of {', '.join(rot.ANG_VEL_CONVENTIONS)}, "
+                        f"got {convention!r}")
+    return convention
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ import numpy as np
 from holodata import rotations as rot
 from holodata.errors import HoloError
 from holodata.integrity import MANIFEST, verify_shards
-from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, Kinematics, RobotMotion
+from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, Kinematics, RobotMotion, checked_ang_vel
 from holodata.robot import RobotSpec, g1
 
 SHARD_DIR = "shards"
@@ -152,10 +152,7 @@ class MotionDB:
     def __init__(self, path: str | os.PathLike, spec: RobotSpec | None = None,
                  cache_bytes: int = DEFAULT_CACHE_BYTES, max_open_shards: int = DEFAULT_MAX_OPEN_SHARDS,
                  ang_vel: str = DEFAULT_ANG_VEL):
-        if ang_vel not in rot.ANG_VEL_CONVENTIONS:
-            raise HoloError(None, f"angular velocity convention must be one of "
-                            f"{', '.join(rot.ANG_VEL_CONVENTIONS)}, got {ang_vel!r}")
-        self.ang_vel = ang_vel
+        self.ang_vel = checked_ang_vel(ang_vel)
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
         self.clips = _clip_infos(self.path / MANIFEST, self.manifest)

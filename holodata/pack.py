@@ -34,7 +34,7 @@ from holodata import rotations as rot
 from holodata.errors import HoloError, atomic_write, sha256_file, write_text_atomic
 from holodata.holonpz import read_holomotion_npz
 from holodata.integrity import SIDECAR, corruption_error, shard_problems
-from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL
+from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, checked_ang_vel
 from holodata.motiondb import (
     BODY_ARRAYS,
     CHUNK_FRAMES,
@@ -159,9 +159,7 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     """
     if compression not in COMPRESSIONS:
         raise HoloError(None, f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
-    if ang_vel not in rot.ANG_VEL_CONVENTIONS:
-        raise HoloError(None, f"angular velocity convention must be one of {', '.join(rot.ANG_VEL_CONVENTIONS)}, "
-                        f"got {ang_vel!r}")
+    checked_ang_vel(ang_vel)
     shard_bytes = parse_size(shard_size)
     spec = spec or g1()
     db = Path(out_dir)

@@ -118,6 +118,8 @@ def test_motiondb_fk_and_stored_bodies_follow_the_chosen_convention(tmp_path):
         np.testing.assert_array_equal(d.clip(0).bodies.body_ang_vel_w, omega)
     with pytest.raises(ValueError, match="convention must be one of forward, central"):
         rot.angular_velocity_world(m.root_quat_w, dt, "backward")
+    with pytest.raises(HoloError, match="convention must be one of forward, central, got 'backward'"):
+        MotionDB(bare, ang_vel="backward")
 
 
 def test_one_process_opens_a_shard_through_holomotions_flags_and_motiondb(tmp_path):
