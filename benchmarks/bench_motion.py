@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from holodata import rotations as rot
-from holodata.motion import RobotMotion, compute_body_states
+from holodata.motion import DEFAULT_ANG_VEL, RobotMotion, compute_body_states
 from holodata.robot import g1
 
 SHARED_WALK = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "g1_csv" / "walk1_subject1.csv"
@@ -50,7 +50,7 @@ def baseline(model: mujoco.MjModel, data: mujoco.MjData, motion: RobotMotion) ->
         pos[t], quat[t] = data.xpos, data.xquat
     dt = 1 / motion.fps
     np.gradient(pos, dt, axis=0)
-    rot.angular_velocity_world(quat, dt)
+    rot.angular_velocity_world(quat, dt, DEFAULT_ANG_VEL)
     np.gradient(motion.dof_pos, dt, axis=0)
 
 

@@ -8,9 +8,9 @@ A database is a folder with `manifest.json` and `shards/holomotion_NNN.h5` in Ho
 so a database built by either tool opens in the other.
 
 Opening a database checks every shard against the sha256 its manifest records (`holodata.integrity`: hashed
-once per file state, so a re-open is cheap) and refuses a damaged one. `MotionDB` opens shards read-only and
-lazily, keeps a few handles per process (reopened after a fork, so it is safe in data-loader workers) and
-bounds HDF5's chunk cache per handle. Everything it returns is w x y z.
+once per file state, so a re-open is cheap) and refuses a damaged one. `MotionDB` opens shards read-only with
+HoloMotion's flags (`open_shard`) and lazily, keeps a few handles per process (reopened after a fork, so it is
+safe in data-loader workers) and bounds HDF5's chunk cache per handle. Everything it returns is w x y z.
 """
 
 from __future__ import annotations
@@ -27,11 +27,10 @@ import numpy as np
 
 from holodata import rotations as rot
 from holodata.errors import HoloError
-from holodata.integrity import verify_shards
-from holodata.motion import BodyStates, Kinematics, RobotMotion
+from holodata.integrity import MANIFEST, verify_shards
+from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, Kinematics, RobotMotion, checked_ang_vel
 from holodata.robot import RobotSpec, g1
 
-MANIFEST = "manifest.json"
 SHARD_DIR = "shards"
 SHARD_NAME = "holomotion_{:03d}.h5"
 MANIFEST_VERSION = 1  # HoloMotion's manifest version; holo's additions live under "holo"
@@ -95,6 +94,16 @@ def read_manifest(db_dir: str | os.PathLike) -> dict:
     return manifest
 
 
+def open_shard(path: str | os.PathLike, **cache) -> h5py.File:
+    """A shard opened read-only the way HoloMotion's loader opens it (`libver="latest", swmr=True`): HDF5
+    refuses a second handle on an open file with another SWMR flag, so holo and HoloMotion's reader can share
+    one process only with the same flags. `cache`: h5py's rdcc_* options."""
+    try:
+        return h5py.File(path, "r", libver="latest", swmr=True, **cache)
+    except OSError as e:
+        raise HoloError(path, f"cannot open shard ({e})") from None
+
+
 def manifest_source(manifest: dict, db_dir: Path) -> str | None:
     """The dataset a whole manifest belongs to, found as HoloMotion's loader finds it (its weighted bins
     are per manifest): `dataset_id`, else a `train_*` / `eval_*` folder name, else `dataset_name`,
@@ -135,11 +144,15 @@ class MotionDB:
     """A packed motion database, opened read-only.
 
     `cache_bytes` bounds HDF5's raw chunk cache of each open shard; at most `max_open_shards` shards are
-    open at once per process (least recently used closed first).
+    open at once per process (least recently used closed first). Body angular velocities follow convention
+    `ang_vel` (default HoloMotion's forward difference): computed so by FK, and read when stored so (the
+    clip's metadata says), else derived again from the stored body quaternions.
     """
 
     def __init__(self, path: str | os.PathLike, spec: RobotSpec | None = None,
-                 cache_bytes: int = DEFAULT_CACHE_BYTES, max_open_shards: int = DEFAULT_MAX_OPEN_SHARDS):
+                 cache_bytes: int = DEFAULT_CACHE_BYTES, max_open_shards: int = DEFAULT_MAX_OPEN_SHARDS,
+                 ang_vel: str = DEFAULT_ANG_VEL):
+        self.ang_vel = checked_ang_vel(ang_vel)
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
         self.clips = _clip_infos(self.path / MANIFEST, self.manifest)
@@ -153,6 +166,9 @@ class MotionDB:
         if missing:
             raise HoloError(self.path / MANIFEST, f"database lacks {', '.join(missing)}")
         self.has_bodies = all(a in self.array_names for a in BODY_ARRAYS)
+        # Clips whose stored angular velocities are in the requested convention.
+        self._ang_vel_stored = np.array([self.has_bodies and c.metadata.get(ANG_VEL_KEY) == ang_vel
+                                         for c in self.clips], dtype=bool)
         self._spec = spec
         self._kin: Kinematics | None = None
         self._cache_bytes = int(cache_bytes)
@@ -162,6 +178,13 @@ class MotionDB:
         self._pid = os.getpid()
         self._lengths = np.array([c.length for c in self.clips], dtype=np.int64)
         self._index = {c.motion_key: c.index for c in self.clips}
+        # HoloMotion's packer files a clip under "<input folder>_<stem>" and keeps the bare stem in its
+        # metadata's motion_key: either name finds it.
+        self._aliases: dict[str, list[int]] = {}
+        for c in self.clips:
+            alias = c.metadata.get("motion_key")
+            if isinstance(alias, str) and alias != c.motion_key:
+                self._aliases.setdefault(alias, []).append(c.index)
 
     # --- the catalogue of clips -------------------------------------------------------------------------
     @property
@@ -190,10 +213,19 @@ class MotionDB:
         return out
 
     def clip_info(self, clip: int | str) -> ClipInfo:
+        """A clip by index, manifest key or metadata motion_key. A manifest key always names its own clip; a
+        motion_key that several clips share (and that is no manifest key) is refused as ambiguous."""
         if isinstance(clip, str):
-            if clip not in self._index:
-                raise HoloError(self.path, f"no clip named {clip!r}")
-            return self.clips[self._index[clip]]
+            if clip in self._index:
+                return self.clips[self._index[clip]]
+            found = self._aliases.get(clip, [])
+            if len(found) > 1:
+                keys = ", ".join(self.clips[i].motion_key for i in found[:3]) + (", ..." if len(found) > 3 else "")
+                raise HoloError(self.path, f"{clip!r} is the motion_key of {len(found)} clips ({keys}); "
+                                "name one by its manifest key")
+            if not found:
+                raise HoloError(self.path, f"no clip named {clip!r} (by manifest key or metadata motion_key)")
+            return self.clips[found[0]]
         if not 0 <= clip < len(self.clips):
             raise HoloError(self.path, f"clip index {clip} out of range (database has {len(self.clips)})")
         return self.clips[clip]
@@ -223,7 +255,8 @@ class MotionDB:
                 body_lin_vel_w=f64(a["ref_global_velocity"]),
                 body_ang_vel_w=f64(a["ref_global_angular_velocity"]),
                 dof_vel=f64(a["ref_dof_vel"]),
-            )
+                ang_vel_convention=self.ang_vel if self._ang_vel_stored[c.index] else None,
+            ).with_ang_vel(self.ang_vel, c.fps)
         return RobotMotion(fps=c.fps, root_pos_w=f64(a["ref_root_pos"]),
                            root_quat_w=rot.xyzw_to_wxyz(f64(a["ref_root_rot"])),
                            dof_pos=f64(a["ref_dof_pos"]),
@@ -278,9 +311,9 @@ class MotionDB:
         Returns float32 arrays (N = num, T = length, B bodies): `dof_pos` (N,T,29) rad, `root_pos_w`
         (N,T,3) m, `root_quat_w` (N,T,4) wxyz; with `bodies`, also `dof_vel` (N,T,29) rad/s,
         `body_pos_w` (N,T,B,3), `body_quat_w` (N,T,B,4) wxyz, `body_lin_vel_w`, `body_ang_vel_w`
-        (N,T,B,3) world — read when stored, else by FK and time differences over the whole clip's
-        neighbourhood (so they equal the full-clip values). Plus `clip_index` (N,), `start` (N,) (first
-        frame within the clip) and `fps`.
+        (N,T,B,3) world — read when stored, else by FK, and time differences (the database's `ang_vel`
+        convention for angular velocities) over the window's neighbourhood in its clip, so they equal the
+        full-clip values. Plus `clip_index` (N,), `start` (N,) (first frame within the clip) and `fps`.
         """
         p = self.window_probabilities(length, source_weights, clip_weights)
         clip_index = rng.choice(len(self.clips), size=num, p=p)
@@ -326,6 +359,8 @@ class MotionDB:
         out["root_quat_w"] = np.ascontiguousarray(out["root_quat_w"][..., [3, 0, 1, 2]])
         if stored_bodies:
             out["body_quat_w"] = np.ascontiguousarray(out["body_quat_w"][..., [3, 0, 1, 2]])
+            for i in np.flatnonzero(~self._ang_vel_stored[clip_index]):
+                out["body_ang_vel_w"][i] = self._derived_ang_vel(int(clip_index[i]), int(start[i]), length)
         elif bodies:
             out.update(self._fk_windows(clip_index, start, length))
         out["clip_index"] = clip_index
@@ -334,8 +369,7 @@ class MotionDB:
         return out
 
     def _fk_windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict:
-        """Body states of windows by FK, from one frame beyond each end (where the clip has it) so that
-        central differences equal those of the whole clip."""
+        """Body states of windows by FK, over each window's neighbourhood (`_span`)."""
         if self._kin is None:
             self._kin = Kinematics(self.spec)
         n, B = len(clip_index), self.spec.num_bodies
@@ -346,22 +380,33 @@ class MotionDB:
                "body_ang_vel_w": np.empty((n, length, B, 3), np.float32)}
         for i in range(n):
             c = self.clips[clip_index[i]]
-            lo = max(int(start[i]) - 1, 0)
-            hi = min(int(start[i]) + length + 1, c.length)
+            a, b, cut = self._span(c, int(start[i]), length)
             h = self._shard(c.shard)
-            a, b = c.start + lo, c.start + hi
             qpos = np.concatenate([h["ref_root_pos"][a:b], h["ref_root_rot"][a:b][:, [3, 0, 1, 2]],
                                    h["ref_dof_pos"][a:b]], axis=1).astype(np.float64)
             qpos[:, 3:7] = rot.quat_normalize(qpos[:, 3:7])
             pos, quat = self._kin.body_poses(qpos)
             dt = 1.0 / c.fps
-            cut = slice(int(start[i]) - lo, int(start[i]) - lo + length)
             out["dof_vel"][i] = rot.central_diff(qpos[:, 7:], dt)[cut]
             out["body_pos_w"][i] = pos[cut]
             out["body_quat_w"][i] = quat[cut]
             out["body_lin_vel_w"][i] = rot.central_diff(pos, dt)[cut]
-            out["body_ang_vel_w"][i] = rot.angular_velocity_world(quat, dt)[cut]
+            out["body_ang_vel_w"][i] = rot.angular_velocity_world(quat, dt, self.ang_vel)[cut]
         return out
+
+    def _derived_ang_vel(self, clip: int, start: int, length: int) -> np.ndarray:
+        """A window's angular velocities (T, B, 3) from the stored body quaternions, in `self.ang_vel`."""
+        c = self.clips[clip]
+        a, b, cut = self._span(c, start, length)
+        quat = rot.xyzw_to_wxyz(self._shard(c.shard)["ref_global_rotation_quat"][a:b].astype(np.float64))
+        return rot.angular_velocity_world(quat, 1.0 / c.fps, self.ang_vel)[cut]
+
+    @staticmethod
+    def _span(c: ClipInfo, start: int, length: int) -> tuple[int, int, slice]:
+        """Shard rows a:b of a window and one frame beyond each end where the clip has it (so time differences
+        equal those of the whole clip), and the window's rows within them."""
+        lo, hi = max(start - 1, 0), min(start + length + 1, c.length)
+        return c.start + lo, c.start + hi, slice(start - lo, start - lo + length)
 
     # --- shard handles ----------------------------------------------------------------------------------
     def _dim(self, name: str) -> tuple[int, ...]:
@@ -379,11 +424,8 @@ class MotionDB:
             self._handles.move_to_end(shard)
             return entry[1]
         path = self.shard_files[shard]
-        try:
-            # Slots: a prime well above the number of chunks that fit in the cache (HDF5's advice).
-            h = h5py.File(path, "r", rdcc_nbytes=self._cache_bytes, rdcc_nslots=10007, rdcc_w0=0.75)
-        except OSError as e:
-            raise HoloError(path, f"cannot open shard ({e})") from None
+        # Slots: a prime well above the number of chunks that fit in the cache (HDF5's advice).
+        h = open_shard(path, rdcc_nbytes=self._cache_bytes, rdcc_nslots=10007, rdcc_w0=0.75)
         missing = [a for a in self.array_names if a not in h]
         if missing:
             h.close()
