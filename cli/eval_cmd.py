@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -10,8 +11,9 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, fail, print_json, progress, stdout
-from holodata.errors import HoloError
+from holodata.errors import HoloError, writable_dir
+
+from .common import console, fail, print_json, progress, stdout
 
 
 def _fmt(value, digits: int) -> str:
@@ -51,8 +53,8 @@ def eval_(
     noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Training's actor observation noise.")] \
         = False,
     dump: Annotated[bool, typer.Option("--dump/--no-dump", help="Write rollout NPZ dumps.")] = True,
-    catalogs: Annotated[Path | None, typer.Option("--catalogs", help="Catalog folder (default: catalogs/).")] \
-        = None,
+    catalogs: Annotated[Path | None, typer.Option("--catalogs", help="Catalog folder (default: the report's, "
+                                                  "installed with holo).")] = None,
     robot_xml: Annotated[str | None, typer.Option("--robot-xml", help="G1 MJCF instead of menagerie's.")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the summary as JSON (last line).")] = False,
 ) -> None:
@@ -67,9 +69,10 @@ def eval_(
     from holodata.robot import g1
     from holotrain.evaluation.clips import ClipSelection, find_clips, suite_clips, window_clips
     from holotrain.evaluation.controllers import BASELINES, make_controller
-    from holotrain.evaluation.runner import EvalSettings, evaluate, write_outputs
+    from holotrain.evaluation.runner import EvalSettings, evaluate, render_videos, write_outputs
 
     try:
+        writable_dir(out)
         if suite is not None:
             selection = suite_clips(suite, motions, catalogs)
         elif motions is not None:
@@ -90,18 +93,26 @@ def eval_(
     clips = list(selection.clips)
     if not clips:
         fail(HoloError(motions, "no clips to evaluate"))
+    start = time.perf_counter()
     with progress(json_out) as bar:
         task = bar.add_task("eval", total=len(clips))
         result = evaluate(clips, settings, workers=workers, on_done=lambda _: bar.advance(task))
+    seconds = time.perf_counter() - start  # reported, never written: the same clips give the same tables
     summary = write_outputs(result, settings, out, selection.missing)
+    with progress(json_out or not result.videos) as bar:
+        task = bar.add_task("videos", total=len(result.videos))
+        skipped = render_videos(result, settings, out, workers=workers, on_done=lambda _: bar.advance(task))
+    if skipped:
+        console.print(f"[yellow]warning:[/yellow] videos skipped: {escape(skipped)}", highlight=False,
+                      soft_wrap=True)
     if json_out:
-        print_json(summary)
+        print_json({**summary, "seconds": seconds})
     else:
         for clip, error in result.errors:
             console.print(f"[red]failed[/red] {escape(clip)}: {escape(error)}", highlight=False, soft_wrap=True)
         stdout.print(_table(result.datasets, f"holo eval: {policy}"))
-        console.print(f"{len(result.rows)} / {len(clips)} clips evaluated; tables, plots and dumps in {out}",
-                      highlight=False)
+        console.print(f"{len(result.rows)} / {len(clips)} clips evaluated in {seconds:.1f} s; tables, plots and "
+                      f"dumps in {out}", highlight=False, soft_wrap=True)
     # Falling is a result; a clip that could not be evaluated at all is bad input.
     if not result.rows or result.errors:
         raise typer.Exit(1)

@@ -2,7 +2,8 @@
 
 A row records where the clip came from (source dataset and licence, source file and sha256), how it was
 made (importer and its parameters, retarget configuration hash, code version), what was decided about it
-(scores, decision) and every artifact made from it (path and sha256), with a timestamp. Scores, artifacts
+(scores, decision) and every artifact made from it (path and sha256). It holds no timestamps or timings:
+the same corpus gives the same bytes. Scores, artifacts
 and extra fields are open-ended: each name becomes a column (`score_<name>`, `artifact_<name>` and
 `artifact_<name>_sha256`, `<name>`), so the catalog grows with the pipeline without a schema change.
 
@@ -13,7 +14,6 @@ folder can be moved as a whole; `verify` resolves them the same way.
 from __future__ import annotations
 
 import ast
-import datetime as dt
 import functools
 import hashlib
 import json
@@ -50,7 +50,6 @@ CORE_SCHEMA = pa.schema([
     ("decision", pa.string()),
     ("accepted", pa.bool_()),
     ("reasons", pa.string()),  # "; "-joined
-    ("created_at", pa.timestamp("us", tz="UTC")),
 ])
 SCORE_PREFIX = "score_"
 ARTIFACT_PREFIX = "artifact_"
@@ -89,12 +88,12 @@ def clip_row(*, clip_id: str, source_dataset: str, licence: str, source_file: st
              accepted: bool | None = None, artifacts: Mapping[str, str | os.PathLike] | None = None,
              artifact_sha256: Mapping[str, str] | None = None, source_sha256: str | None = None,
              extra: Mapping[str, object] | None = None, code: str | None = None,
-             created_at: dt.datetime | None = None, root: str | os.PathLike | None = None) -> dict:
+             root: str | os.PathLike | None = None) -> dict:
     """One catalog row. Hashes of the source file and of each artifact are computed unless given
     (`source_sha256`, `artifact_sha256[name]`: a pipeline that caches by content already knows them).
 
     `root` is the catalog's folder (artifact paths inside it are stored relative to it). `accepted`
-    defaults to the decision being one of `KEPT_DECISIONS`. `created_at` defaults to now (UTC).
+    defaults to the decision being one of `KEPT_DECISIONS`.
     """
     artifacts = dict(artifacts or {})
     known = dict(artifact_sha256 or {})
@@ -115,7 +114,6 @@ def clip_row(*, clip_id: str, source_dataset: str, licence: str, source_file: st
         "decision": decision,
         "accepted": (decision in KEPT_DECISIONS) if accepted is None else bool(accepted),
         "reasons": "; ".join(reasons),
-        "created_at": created_at or dt.datetime.now(dt.timezone.utc),
     }
     for name, value in (scores or {}).items():
         row[SCORE_PREFIX + name] = None if value is None else float(value)
@@ -314,25 +312,30 @@ def query_sql(table: pa.Table, sql: str) -> pa.Table:
     con = duckdb.connect()
     con.register("catalog", table)
     try:
-        return con.execute(sql).fetch_arrow_table()
+        relation = con.sql(sql)  # a relation: DuckDB 2 dropped Arrow output from con.execute results
+        if relation is None:
+            raise HoloError(None, "SQL must be a query that returns rows (SELECT ...)")
+        return relation.to_arrow_table()
     except duckdb.Error as e:
         raise HoloError(None, f"SQL error: {str(e).splitlines()[0]}") from None
 
 
 @dataclass(frozen=True)
 class ArtifactProblem:
-    """An artifact that is not as recorded: `kind` is 'missing' or 'changed'."""
+    """An artifact that is not as recorded: `kind` is 'missing', 'changed', or 'unusable' (a record that
+    cannot be checked against, `reason` says why)."""
 
     path: str
     kind: str
     expected_sha256: str
     actual_sha256: str | None
     clip_ids: tuple[str, ...]
+    reason: str = ""
 
     def line(self) -> str:
         who = ", ".join(self.clip_ids[:3]) + (f" and {len(self.clip_ids) - 3} more" if len(self.clip_ids) > 3
                                               else "")
-        what = "missing" if self.kind == "missing" else \
+        what = {"missing": "missing", "unusable": self.reason}.get(self.kind) or \
             f"changed (sha256 {self.actual_sha256[:12]}…, recorded {self.expected_sha256[:12]}…)"
         return f"{self.path}: {what}" + (f" [{who}]" if who else "")
 
@@ -386,12 +389,15 @@ def verify_catalog(path: str | os.PathLike, progress=None) -> tuple[int, list[Ar
     return len(expected), problems
 
 
-def verify_database(db_dir: str | os.PathLike, progress=None) -> tuple[int, list[ArtifactProblem]]:
-    """Check every shard of a motion database against the size and sha256 in its manifest.
+def verify_database(db_dir: str | os.PathLike, progress=None) \
+        -> tuple[int, list[ArtifactProblem], tuple[str, ...]]:
+    """Check every shard of a motion database against the size and sha256 its manifest records, or else the
+    checksum sidecar `holo catalog verify --record` wrote (`holodata.integrity`).
 
-    Shards without a recorded sha256 (databases written by HoloMotion's own packer) are checked for
-    presence only. Returns (number of shards hashed, problems).
+    Returns (number of shards hashed, problems, shards with no sha256 recorded anywhere: those of a database
+    from HoloMotion's own packer, checked for presence only).
     """
+    from holodata.integrity import recorded_shards
     from holodata.motiondb import read_manifest
 
     db_dir = Path(db_dir)
@@ -399,11 +405,14 @@ def verify_database(db_dir: str | os.PathLike, progress=None) -> tuple[int, list
     clips_of: dict[int, list[str]] = {}
     for key, c in manifest["clips"].items():
         clips_of.setdefault(int(c.get("shard", 0)), []).append(key)
-    problems, hashed = [], 0
+    recorded, sidecar_problems = recorded_shards(db_dir, manifest)
+    problems = [ArtifactProblem(str(p.relative_to(db_dir)), "unusable", "", None, (), why)
+                for p, why in sidecar_problems]
+    hashed, unrecorded = 0, []
     shards = manifest["hdf5_shards"]
     for i, s in enumerate(shards):
         f = db_dir / s["file"]
-        h = s.get("sha256")
+        h = recorded.get(s["file"], {}).get("sha256")
         clips = tuple(clips_of.get(i, ()))
         if not f.is_file():
             problems.append(ArtifactProblem(s["file"], "missing", h or "", None, clips))
@@ -412,6 +421,8 @@ def verify_database(db_dir: str | os.PathLike, progress=None) -> tuple[int, list
             actual = sha256_file(f)
             if actual != h:
                 problems.append(ArtifactProblem(s["file"], "changed", h, actual, clips))
+        else:
+            unrecorded.append(s["file"])
         if progress:
             progress(i + 1, len(shards))
-    return hashed, problems
+    return hashed, problems, tuple(unrecorded)

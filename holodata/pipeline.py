@@ -21,20 +21,18 @@ import functools
 import json
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 
 from holodata.errors import HoloError, error_line, sha256_file, write_text_atomic
 from holodata.inputs import expand_inputs
 from holodata.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
 from holodata.tomlfile import read_toml
+from holodata.workers import run_jobs
 
 ROBOT_SUFFIXES = (".csv", ".pkl")
 HUMAN_SUFFIXES = (".bvh",)
 INPUT_SUFFIXES = (".npz", ".csv", ".bvh", ".pkl")
-TIMING_KEYS = ("frames_per_s", "ik_seconds", "seconds")
 
 
 @dataclass(frozen=True)
@@ -149,7 +147,7 @@ def _stage(name: str, out: Path, params: dict, inputs: list[Path], modules: tupl
     key = StageKey(name, code_version(*modules), params, tuple(sha256_file(p) for p in inputs))
     if not is_fresh(out, key):
         make(out)
-        write_stamp(out, key, created=_now())
+        write_stamp(out, key)
         outcome.stages_run.append(name)
     outcome.artifacts[name] = str(out)
     return out
@@ -167,12 +165,12 @@ def run_clip(job: ClipJob, config: PipelineConfig) -> ClipOutcome:
                                 "body_model": job.source.body_model},
                                [job.path], ("holodata.importer", "holodata.smpl", "holodata.bvh", "holodata.human"),
                                lambda p: _import(job, config, p), outcome)
-            _stage("retarget", robot_npz, {"config": _file_digest(config.retarget_config)}, [human_npz],
-                   ("holodata.retarget", "holodata.human", "holodata.contacts", "holodata.motion"),
-                   lambda p: _retarget(human_npz, config, p), outcome)
+            _stage("retarget", robot_npz, {"config": _file_digest(config.retarget_config), **_provenance(job)},
+                   [human_npz], ("holodata.retarget", "holodata.human", "holodata.contacts", "holodata.motion"),
+                   lambda p: _retarget(job, human_npz, config, p), outcome)
         else:
-            _stage("convert", robot_npz, {"format": job.source.format}, [job.path], ("holodata.convert",),
-                   lambda p: _convert(job, p), outcome)
+            _stage("convert", robot_npz, {"format": job.source.format, **_provenance(job)}, [job.path],
+                   ("holodata.convert",), lambda p: _convert(job, p), outcome)
         _stage("validate", out / "reports" / f"{job.clip_id}.validate.json", {"strict": config.strict_validate},
                [robot_npz], ("holodata.validate", "holodata.contacts"), lambda p: _validate(robot_npz, config, p),
                outcome)
@@ -191,22 +189,29 @@ def _import(job: ClipJob, config: PipelineConfig, out: Path) -> None:
                            fps=config.import_fps), out)
 
 
-def _retarget(human_npz: Path, config: PipelineConfig, out: Path) -> None:
+def _provenance(job: ClipJob) -> dict[str, str]:
+    """The source's dataset and licence, as every robot clip's metadata carries them: the database's
+    per-clip source (the report's hybrid mix, eval's per-dataset tables) comes from there."""
+    from holodata.motiondb import LICENCE_KEY, SOURCE_KEY
+
+    return {SOURCE_KEY: job.source.dataset_name, LICENCE_KEY: job.source.licence}
+
+
+def _retarget(job: ClipJob, human_npz: Path, config: PipelineConfig, out: Path) -> None:
     from holodata.holonpz import write_holomotion_npz
     from holodata.human import load_human
     from holodata.retarget import retarget
 
-    result = retarget(load_human(human_npz), config.retarget_config)
-    # Wall-clock timings would make the artifact differ run to run; the cache needs it reproducible.
-    report = {k: v for k, v in result.motion.metadata.get("retarget", {}).items() if k not in TIMING_KEYS}
-    write_holomotion_npz(out, result.motion.replace(metadata={**result.motion.metadata, "retarget": report}))
+    motion = retarget(load_human(human_npz), config.retarget_config).motion
+    write_holomotion_npz(out, motion.replace(metadata={**motion.metadata, **_provenance(job)}))
 
 
 def _convert(job: ClipJob, out: Path) -> None:
     from holodata.convert import convert_file
     from holodata.holonpz import write_holomotion_npz
 
-    write_holomotion_npz(out, convert_file(job.path, fmt=job.source.format))
+    motion = convert_file(job.path, fmt=job.source.format)
+    write_holomotion_npz(out, motion.replace(metadata={**motion.metadata, **_provenance(job)}))
 
 
 def _validate(robot_npz: Path, config: PipelineConfig, out: Path) -> None:
@@ -238,16 +243,14 @@ def _file_digest(path: str | None) -> str | None:
     return sha256_file(path) if path else None
 
 
-def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
-
-
 @dataclass
 class RunSummary:
+    """db: the packed database, None when no clip was packed (then none was written)."""
+
     outcomes: list[ClipOutcome]
     packed: list[str]
     not_packed: dict[str, str]
-    db: Path
+    db: Path | None
     catalog: Path
 
     @property
@@ -260,19 +263,19 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
     jobs = collect_jobs(config)
     if not jobs:
         raise HoloError(None, "the pipeline's sources hold no input files")
+    from holodata.robot import resolve_robot_xml
+
+    resolve_robot_xml()  # a robot model that cannot be had fails the run once, not every clip
     config.out.mkdir(parents=True, exist_ok=True)
-    outcomes: list[ClipOutcome] = []
-    if config.workers > 1:
-        with ProcessPoolExecutor(config.workers) as pool:
-            for outcome in pool.map(run_clip, jobs, [config] * len(jobs)):
-                outcomes.append(outcome)
-                if on_clip:
-                    on_clip(outcome)
-    else:
-        for job in jobs:
-            outcomes.append(run_clip(job, config))
-            if on_clip:
-                on_clip(outcomes[-1])
+
+    def outcome(i: int, result: ClipOutcome | None, error: str | None) -> ClipOutcome:
+        # run_clip records its own failures; an error here is a worker that died (e.g. killed for memory).
+        job = jobs[i]
+        return result or ClipOutcome(job.clip_id, job.source.dataset_name, str(job.path), ok=False, error=error)
+
+    done = run_jobs(functools.partial(run_clip, config=config), jobs, config.workers,
+                    on_done=None if on_clip is None else lambda i, r, e: on_clip(outcome(i, r, e)))
+    outcomes = [outcome(i, r, e) for i, (r, e) in enumerate(done)]
     packable, not_packed = _packable(outcomes, config)
     db = config.out / "db"
     shards: dict[str, tuple[str, str]] = {}
@@ -287,7 +290,8 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
         shards = {c.motion_key: (str(db / c.shard_file), sha.get(c.shard_file)) for c in result.clips}
     catalog = config.out / "catalog.parquet"
     write_run_catalog(outcomes, jobs, config, shards, catalog)
-    return RunSummary(outcomes, [c for c in packable if c not in not_packed], not_packed, db, catalog)
+    packed = [c for c in packable if c not in not_packed]
+    return RunSummary(outcomes, packed, not_packed, db if packed else None, catalog)
 
 
 def _packable(outcomes: list[ClipOutcome], config: PipelineConfig) -> tuple[list[str], dict[str, str]]:
@@ -311,8 +315,8 @@ def write_run_catalog(outcomes: list[ClipOutcome], jobs: list[ClipJob], config: 
                       packed: dict[str, tuple[str, str]], path: Path) -> Path:
     """One catalog row per clip from the stamped artifacts.
 
-    `packed` maps clip id → (shard path, shard sha256) for the clips in the database. Hashes and times come
-    from the stamps, so an interrupted-and-resumed run catalogues exactly what an uninterrupted one does.
+    `packed` maps clip id → (shard path, shard sha256) for the clips in the database. Hashes come from the
+    stamps, so an interrupted-and-resumed run catalogues exactly what an uninterrupted one does.
     """
     from holodata.catalog import clip_row, write_catalog
 
@@ -331,7 +335,6 @@ def write_run_catalog(outcomes: list[ClipOutcome], jobs: list[ClipJob], config: 
         extra = {"ok": o.ok, "error": o.error, "valid": report.get("ok"),
                  "validate_errors": "; ".join(report.get("errors", []))}
         extra.update({f"code_version_{stage}": st["code"] for stage, st in stamps.items()})
-        created = max((st.get("created") for st in stamps.values() if st.get("created")), default=None)
         rows.append(clip_row(
             clip_id=o.clip_id, source_dataset=job.source.dataset_name, licence=job.source.licence,
             source_file=job.path, importer="retarget" if "retarget" in o.artifacts else "convert",
@@ -340,7 +343,6 @@ def write_run_catalog(outcomes: list[ClipOutcome], jobs: list[ClipJob], config: 
             retarget_config=_file_digest(config.retarget_config), num_frames=named.get("frames"),
             fps=50.0 if named else None, decision=score.get("decision"), score=score.get("score"), scores=named,
             reasons=score.get("reasons", ()), accepted=o.clip_id in packed, artifacts=artifacts,
-            artifact_sha256=hashes, extra=extra, code=stamps.get("score", {}).get("code"),
-            created_at=datetime.fromisoformat(created) if created else None, root=path.parent))
+            artifact_sha256=hashes, extra=extra, code=stamps.get("score", {}).get("code"), root=path.parent))
     write_catalog(rows, path)
     return path

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -233,7 +232,8 @@ def kinematic_scores(fps: float, root_pos: np.ndarray, root_quat: np.ndarray, po
     dt = 1.0 / fps
     T = root_pos.shape[0]
     root_vel = rot.central_diff(root_pos, dt)
-    root_ang = rot.angular_velocity_world(rot.quat_normalize(root_quat), dt)
+    # Central, like the linear speeds beside it (the thresholds were set on it): a score measures the motion.
+    root_ang = rot.angular_velocity_world(rot.quat_normalize(root_quat), dt, "central")
     body_vel = rot.central_diff(points, dt)
     body_speed = np.sqrt(np.einsum("tpk,tpk->tp", body_vel, body_vel))
     if abs(fps - config.jerk_fps) > 1e-6:
@@ -361,17 +361,26 @@ class Scorer:
         return ClipScore(file=file, decision=decision, reasons=reasons, score=composite, scores=scores)
 
     def score_file(self, path: str | Path) -> ClipScore:
-        """Load a HoloMotion NPZ (robot) or a HumanMotion NPZ (it has `joint_pos_w`) and score it; bad files
-        raise `HoloError`."""
-        from holodata.holonpz import read_holomotion_npz
+        """Load a HoloMotion NPZ (robot) or a HumanMotion NPZ (it has `joint_pos_w`) and score it. A clip with
+        NaN or Inf in its motion is rejected (reason `finite`, naming the array and frame); a file that cannot
+        be read raises `HoloError`."""
+        from holodata.holonpz import motion_from_arrays
+        from holodata.npzio import load_npz
 
         path = Path(path)
-        if zipfile.is_zipfile(path) and _has_member(path, "joint_pos_w.npy"):
+        arrays = load_npz(path)
+        for name, a in arrays.items():
+            if a.dtype.kind == "f" and a.ndim > 0 and not np.isfinite(a).all():
+                first = int(np.argwhere(~np.isfinite(a))[0][0])
+                return ClipScore(file=str(path), decision="reject", score=0.0,
+                                 reasons=(f"finite: '{name}' has NaN or Inf (first at frame {first})",),
+                                 scores={"finite": 0.0, "frames": float(a.shape[0])})
+        if "joint_pos_w" in arrays:
             from holodata.human import load_human
 
             motion = load_human(path)
         else:
-            motion = read_holomotion_npz(path, self.spec).replace(bodies=None)
+            motion = motion_from_arrays(path, arrays, self.spec).replace(bodies=None)
         return self.score_motion(motion, file=str(path))
 
     def robot_scores(self, motion: RobotMotion) -> dict[str, float]:
@@ -468,11 +477,6 @@ ROBOT_ONLY_SCORES = (
 )
 
 
-def _has_member(path: Path, name: str) -> bool:
-    with zipfile.ZipFile(path) as z:
-        return name in z.namelist()
-
-
 def _human_feet(motion) -> np.ndarray:
     """Foot joints of a human skeleton: its own `foot_indices()` when it has one, else by name."""
     if hasattr(motion, "foot_indices"):
@@ -489,3 +493,39 @@ def _human_feet(motion) -> np.ndarray:
 
 def _non_finite(frames: int, fps: float) -> dict[str, float]:
     return {"finite": 0.0, "frames": float(frames), "duration_s": frames / fps}
+# The unit of each score, for plot axes; ratios are shares of the frames (or foot-frames) in [0, 1].
+UNITS = {
+    "score": "composite, 0 to 1",
+    "finite": "1 = all values finite",
+    "frames": "frames",
+    "duration_s": "s",
+    "root_speed_max": "m/s",
+    "root_ang_speed_max": "rad/s",
+    "root_z_drift_max": "m",
+    "jerk_max": "m/s³",
+    "jerk_p99": "m/s³",
+    "body_jerk_max": "m/s³",
+    "body_jerk_p99": "m/s³",
+    "body_speed_max": "m/s",
+    "body_below_floor_m": "m",
+    "float_time_max_s": "s",
+    "skate_ratio": "share of foot-frames",
+    "joint_speed_max": "rad/s",
+    "joint_speed_p99": "rad/s",
+    "joint_acc_max": "rad/s²",
+    "joint_acc_p99": "rad/s²",
+    "joint_limit_frames": "frames",
+    "joint_limit_excess_max": "rad",
+    "penetration_max_m": "m",
+    "penetration_frames": "frames",
+    "self_collision_frames": "frames",
+    "self_collision_ratio": "share of frames",
+    **{f"torque_exceed_{g}": "share of frames" for g in JOINT_GROUPS},
+    "torque_ratio_max": "torque / effort limit",
+    "torque_ratio_p99": "torque / effort limit",
+    "leg_torque_valid_ratio": "share of frames",
+    "pulling_s": "s",
+    "flying_s": "s",
+    "slipping_s": "s",
+    "cop_outside_ratio": "share of frames",
+}

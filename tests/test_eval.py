@@ -23,7 +23,7 @@ from holodata.robot import g1
 from holotrain.config import PolicyConfig
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, find_clips, suite_clips
-from holotrain.evaluation.runner import EvalSettings, evaluate, evaluate_clip
+from holotrain.evaluation.runner import EvalSettings, evaluate, evaluate_clip, render_videos, write_outputs
 from holotrain.export import export_onnx
 from holotrain.policy import Policy, save_policy
 from tests.conftest import SHARED_DATA, requires_shared
@@ -77,7 +77,13 @@ def test_kinematic_baseline_has_zero_error_and_full_success_through_the_cli(clip
 
 def test_pd_replay_on_the_walking_clip_falls_with_finite_metrics_dump_and_video(clips, tmp_path):
     clip = find_clips(clips / "walk")[0]
-    row = evaluate_clip(clip, EvalSettings("pd-replay", out=tmp_path, video_seconds=0.2))
+    settings = EvalSettings("pd-replay", out=tmp_path, video_seconds=0.2)
+    result = evaluate([clip], settings)
+    row = result.rows[0]
+    assert row["video"] is None and [v.path for _, v in result.videos] == ["videos/walk/walk1_subject1.mp4"]
+    write_outputs(result, settings, tmp_path)
+    assert render_videos(result, settings, tmp_path) is None  # a backend works here (conftest: MUJOCO_GL=egl)
+    assert pq.read_table(tmp_path / "clips.parquet").column("video").to_pylist() == [row["video"]]
     # The peers' PD gains cannot hold a walking G1 up without a policy: it falls within seconds.
     assert not row["success"] and 0 < row["failure_frame"] < 500
     assert row["frames"] == row["failure_frame"] + 1 < row["clip_frames"]
@@ -193,14 +199,18 @@ def test_suite_resolves_local_copies_and_reports_a_missing_dataset(clips, tmp_pa
     assert sorted(m["dataset"] for m in summary["missing_datasets"]) == ["TikTokDance", "Twist2"]
 
 
-def test_a_one_frame_clip_has_no_velocity_error_and_summary_json_stays_strict(clips, tmp_path):
+def test_a_one_frame_clip_is_refused_not_a_success_and_summary_json_stays_strict(clips, tmp_path):
     one = tmp_path / "one"
-    write_holomotion_npz(one / "still.npz", short(read_holomotion_npz(clips / "walk" / "walk1_subject1.npz"), 0, 1))
+    walk = read_holomotion_npz(clips / "walk" / "walk1_subject1.npz")
+    write_holomotion_npz(one / "still.npz", short(walk, 0, 1))
+    write_holomotion_npz(one / "piece.npz", short(walk, 0, 2))
     res = runner.invoke(app, ["eval", "--policy", "pd-replay", "--motions", str(one), "--out", str(tmp_path / "o"),
                               "--json"])
-    assert res.exit_code == 0, res.output
+    assert res.exit_code == 1, res.output  # a clip that cannot be evaluated is bad input
     summary = json.loads((tmp_path / "o" / "summary.json").read_text(), parse_constant=pytest.fail)
-    assert summary["macro"]["root_vel_err_mm_per_frame"] is None and summary["macro"]["success_rate_pct"] == 100.0
+    [failed] = summary["failed_clips"]
+    assert failed["clip"].endswith("/still") and "has 1 frame at 50 fps" in failed["error"]
+    assert summary["clips"] == 1 and summary["macro"]["root_vel_err_mm_per_frame"] is not None
 
 
 def test_dataset_means_pool_frames_and_the_macro_average_weighs_datasets_not_clips():
@@ -244,3 +254,34 @@ def test_an_unreadable_clip_in_the_folder_is_reported_and_the_rest_evaluated(tmp
     assert "not a readable NPZ" in summary["failed_clips"][0]["error"]
     rows = pq.read_table(tmp_path / "out" / "clips.parquet").to_pylist()
     assert len(rows) == 1 and rows[0]["clip"] == "good" and rows[0]["mpkpe_mm"] == 0.0
+
+
+def test_the_same_evaluation_writes_the_same_bytes(tmp_path):
+    from tests.test_motion import spinning_motion
+
+    write_holomotion_npz(tmp_path / "clips" / "spin.npz", spinning_motion(T=30))
+    outs = [tmp_path / name for name in ("a", "b")]
+    for out in outs:
+        res = runner.invoke(app, ["eval", "--policy", "kinematic", "--motions", str(tmp_path / "clips"), "--out",
+                                  str(out), "--render", "none", "--json"])
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.stdout.strip().splitlines()[-1])["seconds"] > 0  # timings are reported, not written
+    for name in ("clips.parquet", "clips.csv", "datasets.parquet", "datasets.csv", "summary.json",
+                 "rollouts/clips/spin.npz"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+
+
+def test_clip_names_in_any_script_keep_their_own_dumps(tmp_path):
+    from tests.test_motion import spinning_motion
+
+    names = {"走路 walk": 30, "跑步 walk": 40, "a b": 20, "a_b": 25}
+    for name, frames in names.items():
+        write_holomotion_npz(tmp_path / "clips" / f"{name}.npz", spinning_motion(T=frames))
+    res = runner.invoke(app, ["eval", "--policy", "kinematic", "--motions", str(tmp_path / "clips"), "--out",
+                              str(tmp_path / "out"), "--render", "none"])
+    assert res.exit_code == 0, res.output
+    rows = pq.read_table(tmp_path / "out" / "clips.parquet").to_pylist()
+    dumps = {r["clip"]: r["rollout"] for r in rows}
+    assert len(set(dumps.values())) == 4 and dumps["走路 walk"] == "rollouts/clips/走路_walk.npz"
+    for clip, dump in dumps.items():
+        assert np.load(tmp_path / "out" / dump)["ref_dof_pos"].shape[0] == names[clip]

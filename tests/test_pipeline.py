@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+import h5py
+import numpy as np
 import pyarrow.parquet as pq
 from typer.testing import CliRunner
 
@@ -25,11 +27,9 @@ def demo_json(out: Path, *extra) -> dict:
 
 
 def db_state(run: Path) -> dict:
-    """Every file of the database with its bytes, and the catalog without its timestamps."""
+    """Every file of the database and the catalog with its bytes (neither holds a timestamp or a timing)."""
     files = {str(p.relative_to(run)): p.read_bytes() for p in sorted((run / "db").rglob("*")) if p.is_file()}
-    table = pq.read_table(run / "catalog.parquet")
-    keep = [c for c in table.column_names if c != "created_at"]
-    return {"db": files, "catalog": table.select(keep).to_pylist()}
+    return {"db": files, "catalog": (run / "catalog.parquet").read_bytes()}
 
 
 def test_demo_runs_every_stage_and_a_rerun_changes_nothing(tmp_path):
@@ -59,6 +59,45 @@ def test_a_changed_stage_parameter_reruns_only_what_depends_on_it(tmp_path):
     assert second["clips"][0]["stages_run"] == ["validate"]
 
 
+def test_clips_in_the_database_carry_the_catalogs_source_and_licence_and_sample_by_source(tmp_path):
+    from holodata.demo import write_demo_amass
+    from holodata.motiondb import MotionDB
+
+    toml = tmp_path / "corpus.toml"
+    lines = ['out = "run"']
+    for name, dataset, licence in (("a", "AMASS", "AMASS licence (non-commercial research)"),
+                                   ("m", "MotionMillion", "unverified")):
+        write_demo_amass(tmp_path / name / f"{name}_walk.npz", seconds=2.0, stand_seconds=0.5)
+        lines += ["[[sources]]", f'name = "{name}"', f'dataset = "{dataset}"', f'licence = "{licence}"',
+                  f'paths = ["{tmp_path / name}"]']
+    toml.write_text("\n".join(lines) + "\n")
+    result = runner.invoke(app, ["run", str(toml), "--json"])
+    assert result.exit_code == 0, result.output
+    catalog = {r["clip_id"]: r for r in pq.read_table(tmp_path / "run" / "catalog.parquet").to_pylist()}
+    with MotionDB(tmp_path / "run" / "db") as db:
+        assert db.sources() == {"AMASS": 1, "MotionMillion": 1}
+        for clip in db.clips:
+            row = catalog[clip.motion_key]
+            assert (clip.source, clip.licence) == (row["source_dataset"], row["licence"])
+        amass = db.clip_info("a__a_walk").index
+        rng = np.random.default_rng(0)
+        only = db.sample_windows(64, 20, rng, bodies=False, source_weights={"AMASS": 1.0, "MotionMillion": 0.0})
+        assert (only["clip_index"] == amass).all()
+        mixed = db.sample_windows(400, 20, rng, bodies=False, source_weights={"AMASS": 0.2, "MotionMillion": 0.8})
+        assert 0.1 < (mixed["clip_index"] == amass).mean() < 0.3
+    # HoloMotion's side sees them too: its loader reads each clip's metadata from the manifest, and its packer
+    # writes each shard's clips/metadata_json, here read the way its loader opens shards.
+    db_dir = tmp_path / "run" / "db"
+    manifest = json.loads((db_dir / "manifest.json").read_text())
+    for key, clip in manifest["clips"].items():
+        want = (catalog[key]["source_dataset"], catalog[key]["licence"])
+        assert (clip["metadata"]["source_dataset"], clip["metadata"]["licence"]) == want
+        shard = db_dir / manifest["hdf5_shards"][clip["shard"]]["file"]
+        with h5py.File(shard, "r", libver="latest", swmr=True) as h:
+            meta = json.loads(h["clips/metadata_json"][clip["clip_idx"]])
+        assert (meta["source_dataset"], meta["licence"]) == want
+
+
 def test_bad_pipeline_files_are_refused(tmp_path):
     bad = tmp_path / "p.toml"
     bad.write_text('out = "x"\n')
@@ -66,6 +105,18 @@ def test_bad_pipeline_files_are_refused(tmp_path):
     assert result.exit_code == 1 and "no [[sources]]" in result.output
     bad.write_text('out = "x"\nbogus = 1\n[[sources]]\nname = "a"\npaths = ["."]\n')
     assert "unknown keys ['bogus']" in runner.invoke(app, ["run", str(bad)]).output
+
+
+def test_a_run_that_packs_nothing_says_so_and_names_no_database(tmp_path):
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "bad.csv").write_text("not a motion\n")
+    toml = tmp_path / "corpus.toml"
+    toml.write_text(f'out = "run"\n[[sources]]\nname = "bad"\npaths = ["{tmp_path / "in"}"]\n')
+    result = runner.invoke(app, ["run", str(toml)])
+    assert result.exit_code == 1 and "nothing packed (no database written), 1 failed" in result.output
+    assert "packed into" not in result.output and not (tmp_path / "run" / "db").exists()
+    summary = json.loads(runner.invoke(app, ["run", str(toml), "--json"]).stdout.strip().splitlines()[-1])
+    assert summary["packed"] == [] and summary["db"] is None
 
 
 def test_kill_9_at_any_point_then_rerun_gives_the_same_result(tmp_path):

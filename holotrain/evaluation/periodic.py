@@ -48,7 +48,7 @@ class PeriodicEval:
         start = time.perf_counter()
         controller = TorchPolicy(policy)
         settings = EvalSettings(policy="training", out=None)
-        rows = [evaluate_clip(w, settings, controller) for w in self.windows]
+        rows = [evaluate_clip(w, settings, controller=controller) for w in self.windows]
         macro = next(d for d in report.dataset_rows(rows) if d["dataset"] == report.MACRO)
         return {**{f"eval_{k}": macro[k] for k in EVAL_METRICS}, "eval_windows": len(rows),
                 "eval_s": time.perf_counter() - start}

@@ -4,28 +4,32 @@ Output folder:
     clips.parquet, clips.csv        one row per clip (`report.CLIP_SCHEMA`)
     datasets.parquet, datasets.csv  per-dataset means and the macro-average row `macro`
     summary.json                    the policy, the macro-average, missing datasets and failed clips
+                                    (written last: its presence marks a complete set of tables)
     plots/<metric>.png              a bar chart per metric across datasets
     rollouts/<dataset>/<clip>.npz   HoloMotion NPZ: `ref_*` of the reference and `robot_*` of the robot,
                                     frame-aligned over the evaluated frames
-    videos/<dataset>/<clip>.mp4     robot with the reference as a ghost (failures, or all, or none)
+    videos/<dataset>/<clip>.mp4     robot with the reference as a ghost (failures, or all, or none), rendered
+                                    after the tables are written, so that no rendering problem costs metrics
 """
 
 from __future__ import annotations
 
 import functools
 import json
-import multiprocessing
 import os
 import re
-import time
+import unicodedata
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from holodata.errors import error_line, write_text_atomic
+import numpy as np
+
+from holodata import offscreen
+from holodata.errors import HoloError, write_text_atomic
 from holodata.holonpz import motion_arrays, write_holomotion_npz
 from holodata.robot import RobotSpec, g1
+from holodata.workers import run_jobs
 from holotrain import metrics as M
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, load_clip
@@ -59,7 +63,24 @@ class EvalSettings:
 
 
 def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", name) or "clip"
+    """A file name keeping every letter and digit of `name`, in any script (`走路 walk` → `走路_walk`)."""
+    return re.sub(r"[^\w.-]+", "_", unicodedata.normalize("NFC", name)).lstrip(".") or "clip"
+
+
+def output_names(clips: Sequence[EvalClip]) -> list[str]:
+    """Per clip, `<dataset>/<clip>` (no suffix) for its dump and video: unique, also on a file system that
+    ignores case; a name that clashes once made safe gets `_2`, `_3`, … in the order of `clips`."""
+    taken: set[str] = set()
+    names = []
+    for c in clips:
+        base = f"{_safe(c.dataset)}/{_safe(c.name)}"
+        name, n = base, 1
+        while name.casefold() in taken:
+            n += 1
+            name = f"{base}_{n}"
+        taken.add(name.casefold())
+        names.append(name)
+    return names
 
 
 @functools.lru_cache(maxsize=2)
@@ -70,17 +91,41 @@ def _controller(policy: str):
 
 def rollout_clip(clip: EvalClip, settings: EvalSettings, spec: RobotSpec,
                  controller: Controller | None = None) -> Rollout:
+    """The clip's rollout, driven by `controller` (a live policy during training) or else `settings.policy`'s;
+    a clip of one frame at the control rate is refused (`HoloError`): with no control step there is nothing
+    to track, no velocity to compare and no success to claim."""
     ref = load_clip(clip, spec)
+    if ref.num_frames < 2:
+        where = clip.path if clip.key is None else f"{clip.path} (clip {clip.key!r})"
+        raise HoloError(where, f"has {ref.num_frames} frame at {ref.fps:g} fps; evaluation needs at least 2 "
+                        "(one control step)")
     if settings.policy == KINEMATIC:
         return kinematic(ref)
     return simulate(ref, controller or _controller(settings.policy), spec, settings.noise)
 
 
-def evaluate_clip(clip: EvalClip, settings: EvalSettings, controller: Controller | None = None) -> dict:
-    """Roll one clip out and measure it; writes its dump and video under `settings.out`. Returns its row.
+@dataclass(frozen=True)
+class Video:
+    """A video still to render: the last `video_seconds` of a rollout, (T, 36) qpos of the robot and of the
+    reference (its ghost) at `fps`; `path` is relative to the output folder."""
 
-    `controller` drives the robot instead of `settings.policy`'s (a live policy during training)."""
-    start = time.perf_counter()
+    path: str
+    robot_qpos: np.ndarray
+    ref_qpos: np.ndarray
+    fps: float
+
+
+def evaluate_clip(clip: EvalClip, settings: EvalSettings, out_name: str | None = None,
+                  controller: Controller | None = None) -> dict:
+    """Roll one clip out and measure it; writes its dump under `settings.out` as `out_name` (default: from
+    `output_names`). Returns its row. `controller` drives the robot instead of `settings.policy`'s (a live
+    policy during training)."""
+    return _evaluate_clip(clip, settings, out_name, controller)[0]
+
+
+def _evaluate_clip(clip: EvalClip, settings: EvalSettings, out_name: str | None = None,
+                   controller: Controller | None = None) -> tuple[dict, Video | None]:
+    """The clip's row, and the video it should get (rendered later, by `render_videos`)."""
     spec = g1(settings.robot_xml)
     r = rollout_clip(clip, settings, spec, controller)
     b, rb = r.robot.bodies, r.ref.bodies
@@ -88,33 +133,30 @@ def evaluate_clip(clip: EvalClip, settings: EvalSettings, controller: Controller
                        r.ref.dof_pos, r.clip_frames)
     row = {"clip": clip.name, "dataset": clip.dataset, "clip_frames": r.clip_frames,
            **{k: getattr(m, k) for k in M.ClipMetrics.__dataclass_fields__}, "rollout": None, "video": None}
+    video = None
     if settings.out is not None:
-        rel = Path(_safe(clip.dataset)) / _safe(clip.name)
+        rel = out_name or output_names([clip])[0]
         if settings.dump:
-            path = settings.out / "rollouts" / rel.with_suffix(".npz")
+            path = settings.out / "rollouts" / f"{rel}.npz"
             ref = r.ref.replace(metadata={**r.ref.metadata, "eval": {
                 "policy": settings.policy, "clip": clip.name, "dataset": clip.dataset,
                 "clip_frames": r.clip_frames, "success": m.success, "failure_frame": m.failure_frame}})
             write_holomotion_npz(path, ref, spec, extra=motion_arrays(r.robot, spec, prefix="robot"))
             row["rollout"] = str(path.relative_to(settings.out))
         if settings.render == "all" or (settings.render == "failures" and not m.success):
-            from holodata.render import render_qpos
-
             first = max(0, r.robot.num_frames - int(round(settings.video_seconds * r.robot.fps)))
-            path = settings.out / "videos" / rel.with_suffix(".mp4")
-            render_qpos(r.robot.qpos()[first:], r.robot.fps, path, spec, ghost_qpos=r.ref.qpos()[first:])
-            row["video"] = str(path.relative_to(settings.out))
-    row["seconds"] = time.perf_counter() - start
-    return row
+            video = Video(f"videos/{rel}.mp4", r.robot.qpos()[first:], r.ref.qpos()[first:], r.robot.fps)
+    return row, video
 
 
 @dataclass(frozen=True)
 class EvalResult:
     """rows: one per evaluated clip, in the order of the clips given · errors: (clip id, one-line error) of
-    clips that could not be evaluated."""
+    clips that could not be evaluated · videos: (index into rows, video) still to render."""
 
     rows: list[dict]
     errors: list[tuple[str, str]]
+    videos: tuple[tuple[int, Video], ...] = ()
 
     @property
     def datasets(self) -> list[dict]:
@@ -125,29 +167,44 @@ def evaluate(clips: Sequence[EvalClip], settings: EvalSettings, workers: int = 1
              on_done: Callable[[EvalClip], None] | None = None) -> EvalResult:
     """Evaluate `clips`, in `workers` spawned processes (1: in this process). A failing clip is recorded,
     never fatal. `on_done(clip)` is called as each finishes (progress bars)."""
-    results: dict[int, dict] = {}
-    errors: dict[int, str] = {}
+    names = output_names(clips)
+    done = run_jobs(_evaluate_job, [(clip, settings, name) for clip, name in zip(clips, names, strict=True)],
+                    workers, on_done=None if on_done is None else lambda i, result, error: on_done(clips[i]))
+    kept = [result for result, error in done if error is None]
+    return EvalResult(rows=[row for row, _ in kept],
+                      errors=[(clip.id, error) for clip, (_, error) in zip(clips, done, strict=True) if error],
+                      videos=tuple((k, video) for k, (_, video) in enumerate(kept) if video is not None))
 
-    def record(i: int, fn: Callable[[], dict]) -> None:
-        try:
-            results[i] = fn()
-        except Exception as e:  # one bad clip must not stop the evaluation
-            errors[i] = error_line(e)
-        if on_done is not None:
-            on_done(clips[i])
 
-    if workers <= 1 or len(clips) <= 1:
-        for i, clip in enumerate(clips):
-            record(i, functools.partial(evaluate_clip, clip, settings))
-    else:
-        # spawn, not fork: the parent may hold torch/OpenMP threads, which a forked child would inherit broken.
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(clips)), mp_context=ctx) as pool:
-            futures = {pool.submit(evaluate_clip, clip, settings): i for i, clip in enumerate(clips)}
-            for fut in as_completed(futures):
-                record(futures[fut], fut.result)
-    return EvalResult(rows=[results[i] for i in sorted(results)],
-                      errors=[(clips[i].id, errors[i]) for i in sorted(errors)])
+def _evaluate_job(job: tuple[EvalClip, EvalSettings, str]) -> tuple[dict, Video | None]:
+    return _evaluate_clip(*job)
+
+
+def _render_video(job: tuple[Path, Video, str, str | None]) -> None:
+    from holodata.render import render_qpos
+
+    path, video, backend, robot_xml = job
+    render_qpos(video.robot_qpos, video.fps, path, g1(robot_xml), ghost_qpos=video.ref_qpos, backend=backend)
+
+
+def render_videos(result: EvalResult, settings: EvalSettings, out: str | os.PathLike, workers: int = 1,
+                  on_done: Callable[[int], None] | None = None) -> str | None:
+    """Render `result.videos` under `out` and record them in its rows and `clips.*`; call it after
+    `write_outputs`. Returns None, or why no video could be rendered here (no working OpenGL backend)."""
+    if not result.videos:
+        return None
+    backend, why = offscreen.choose()
+    if backend is None:
+        return why
+    out = Path(out)
+    done = run_jobs(_render_video, [(out / v.path, v, backend, settings.robot_xml) for _, v in result.videos],
+                    workers, on_done=None if on_done is None else lambda i, result, error: on_done(i))
+    for (k, video), (_, error) in zip(result.videos, done, strict=True):
+        if error is not None:
+            raise HoloError(None, error)  # an output that cannot be written, such as a full disk: no use going on
+        result.rows[k]["video"] = video.path
+    report.write_table(report.clip_table(result.rows), out, "clips")
+    return None
 
 
 def write_outputs(result: EvalResult, settings: EvalSettings, out: str | os.PathLike,
@@ -155,6 +212,8 @@ def write_outputs(result: EvalResult, settings: EvalSettings, out: str | os.Path
     """The tables, the plots and summary.json in `out`; `missing` lists (dataset, why) of suite datasets
     without local clips. Returns the summary."""
     out = Path(out)
+    # Whatever summary an earlier run left would otherwise vouch for tables this run may fail to finish.
+    (out / "summary.json").unlink(missing_ok=True)
     report.write_table(report.clip_table(result.rows), out, "clips")
     datasets = result.datasets
     report.write_table(report.dataset_table(datasets), out, "datasets")
