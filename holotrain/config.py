@@ -40,8 +40,8 @@ class PolicyConfig:
     token_hidden: int = 256
 
     # Mixture of experts. n_experts = 0 turns the FFN into one dense SwiGLU of width shared_hidden
-    # (the dense baseline of the benchmark).
-    n_experts: int = 16
+    # (the dense baseline of the benchmark, and the compact preset: see `compact`).
+    n_experts: int = 0
     expert_hidden: int = 64
     top_k: int = 2
     shared_hidden: int = 64
@@ -107,9 +107,11 @@ class PolicyConfig:
 
     @classmethod
     def compact(cls, **overrides) -> PolicyConfig:
-        """A CPU-sized policy with the paper's structure (the dataclass defaults). Initial std 0.3 instead of
-        1.0 and a near-zero initial mean: with 64 environments, PPO spent its first samples shrinking the
-        noise while tracking stayed flat (measured on the walking clip)."""
+        """A CPU-sized policy with the paper's structure (the dataclass defaults), but a dense FFN: with 64
+        environments, top-k flips of the router made most of each update's KL, so the KL-adaptive lr held the
+        MoE policy to half the step of the dense one, and it learned slower per sample (README, "Training").
+        `compact(n_experts=16)` is the sparse variant. Initial std 0.3 instead of 1.0 and a near-zero initial
+        mean: PPO spent its first samples shrinking the noise while tracking stayed flat."""
         return cls(**overrides)
 
     @classmethod

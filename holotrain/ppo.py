@@ -74,11 +74,12 @@ class PPOConfig:
     def compact(cls, **overrides) -> PPOConfig:
         """CPU preset (each difference is measured in the README's training section): a few dozen
         environments cannot fill 24 minibatches; a small policy takes a larger step than the 400M-parameter
-        one; the KL is adapted once per epoch on the epoch's mean, because one minibatch of 16 environments
-        measures it too noisily (the per-minibatch schedule pinned the lr at its floor); the value loss is
-        not clipped, since 0.2 per update is a small step against returns that grow to ~10."""
-        values = dict(minibatches=4, actor_lr=1e-4, critic_lr=3e-4, lr_scale_bounds=(0.05, 5.0),
-                      kl_every="epoch", clip_value=False)
+        one, and with samples the scarce thing, each rollout is used for 5 epochs under a KL target of 0.02; the
+        KL is adapted once per epoch on the epoch's mean, because one minibatch of 16 environments measures it
+        too noisily (the per-minibatch schedule pinned the lr at its floor); the value loss is not clipped,
+        since 0.2 per update is a small step against returns that grow to ~10."""
+        values = dict(minibatches=4, epochs=5, desired_kl=0.02, actor_lr=3e-4, critic_lr=5e-4,
+                      lr_scale_bounds=(0.1, 3.0), kl_every="epoch", clip_value=False)
         return cls(**{**values, **overrides})
 
 

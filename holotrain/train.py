@@ -63,8 +63,9 @@ def compact_env() -> EnvConfig:
     residual actions around the reference (a = 0 is PD replay, so the policy learns corrections, not the
     whole pose); the anchor pose difference in the actor's observation (it is terminated for drifting from
     the reference, and judged on world-frame body positions, so it must see where the reference is); a
-    smaller alive bonus and action-rate weight (the report's penalties outweigh its tracking terms for an
-    untrained policy; a bonus of 20 made returns mostly survival); no pelvis-drift termination (the report's
+    smaller alive bonus, action-rate and joint-limit weights (the report's penalties outweigh its tracking
+    terms for an untrained policy: the joint-limit count alone cost 1.9 per step against 3.9 of tracking;
+    a bonus of 20 made returns mostly survival); no pelvis-drift termination (the report's
     other terms catch falls); failure-adaptive start frames; and a nominal-leaning randomisation (no terrain,
     pushes or action delay, a fifth of the initial-state perturbations; masses, friction and gains as the
     report), since 64 environments for an hour cannot learn what 8,192 explore their way out of.
@@ -74,7 +75,7 @@ def compact_env() -> EnvConfig:
         num_envs=64,
         action_offset="reference",
         obs=ObservationConfig(anchor_in_actor=True),
-        rewards=RewardConfig(alive=1.0, action_rate=-0.05),
+        rewards=RewardConfig(alive=1.0, action_rate=-0.05, joint_limit=-1.0),
         terminations=TerminationConfig(pelvis_drift=math.inf),
         randomization=dataclasses.replace(
             r, action_delay=(0, 0), terrain_height=(0.0, 0.0), push_lin_vel=(0.0, 0.0, 0.0),

@@ -73,9 +73,10 @@ def test_config_toml_round_trip_and_partial_files(tmp_path):
     # The paper preset keeps the report's environment and schedule; compact changes what README lists.
     assert paper.env == EnvConfig(num_envs=48) and paper.ppo == train.ppo.PPOConfig()
     assert paper.env.action_offset == "default" and not paper.env.sampling.adaptive
-    assert cfg.env.rewards == dataclasses.replace(EnvConfig().rewards, alive=1.0, action_rate=-0.05)
+    assert cfg.env.rewards == dataclasses.replace(EnvConfig().rewards, alive=1.0, action_rate=-0.05,
+                                                   joint_limit=-1.0)
     assert cfg.env.action_offset == "reference" and cfg.env.obs.anchor_in_actor and cfg.env.sampling.adaptive
-    assert cfg.ppo.kl_every == "epoch"
+    assert cfg.ppo.kl_every == "epoch" and train.TrainConfig().policy.n_experts == 0 and paper.policy.n_experts == 1024
     # The policy's input widths follow the environment's layout, with or without the actor's anchor term.
     assert cfg.policy.obs_dim == paper.policy.obs_dim + 9 and cfg.policy.ref_slice[0] == 93 + 9
 
