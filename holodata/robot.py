@@ -233,27 +233,51 @@ def build_kinematic_model(spec: RobotSpec | None = None, floor: bool = True) -> 
     return mj.compile()
 
 
-def build_sim_model(spec: RobotSpec | None = None, timestep: float = 0.005, floor: bool = True) -> mujoco.MjModel:
+def build_sim_model(spec: RobotSpec | None = None, timestep: float = 0.005, floor: bool = True,
+                    collision: str = "full") -> mujoco.MjModel:
     """The simulation model: floor, 200 Hz physics, armature set, and one position actuator per joint
     with the table's PD gains (force = kp·(ctrl − q) − kd·q̇, clamped to the effort limit).
 
     Whatever actuators the MJCF brings (menagerie's kp-500 ones) are removed first. Collision geometry only
-    (see `sim_spec`): render with `build_kinematic_model`.
+    (see `sim_spec`): render with `build_kinematic_model`. `collision`: one of `COLLISION_MODELS`.
     """
-    return sim_spec(spec, timestep, floor).compile()
+    return sim_spec(spec, timestep, floor, collision).compile()
 
 
-def sim_spec(spec: RobotSpec | None = None, timestep: float = 0.005, floor: bool = True) -> mujoco.MjSpec:
-    """The MjSpec `build_sim_model` compiles, for variants that add to the world (terrain).
+# What collides in the simulation model. "full": every collision geom of the MJCF with the ground and with
+# each other (MuJoCo skips parent–child pairs), the robot as built, for evaluation. "minimal", for training:
+# every collision geom with the ground, no robot–robot contact. Ground contact stays whole because clips
+# that kneel, sit or fall need it (pd-replay of the fall-and-get-up clip lost a third of its tracked frames
+# with only the soles colliding); self-contact is dropped because it is what costs (a third of a physics
+# step on the walking clip) and does not move the tracking metrics (pd-replay on 2 s windows of the real
+# clips, in `tests/test_collision.py` and the README).
+COLLISION_MODELS = ("full", "minimal")
+# Contact bit of the ground (floor, terrain): geoms collide when one's contype shares a bit with the other's
+# conaffinity. The ground has it in both; robot geoms in the minimal model only as conaffinity, so two robot
+# geoms never meet.
+GROUND_BIT = 1
+
+
+def sim_spec(spec: RobotSpec | None = None, timestep: float = 0.005, floor: bool = True,
+             collision: str = "full") -> mujoco.MjSpec:
+    """The MjSpec `build_sim_model` compiles, for variants that add to the world (terrain, whose ground
+    geoms must have contype and conaffinity 1).
 
     Visual-only geoms are dropped and every collision mesh is replaced by its convex hull's vertices: MuJoCo
     collides meshes by their hulls anyway, and the full meshes (190k vertices, a face BVH) made each G1 copy
     75 MB, which the training environments hold one of per environment; this one is 14 MB. Masses and
-    inertias come from the MJCF's inertial elements, so the dynamics are unchanged.
+    inertias come from the MJCF's inertial elements, so the dynamics are unchanged. `collision` (one of
+    `COLLISION_MODELS`) only sets contype/conaffinity, so both models have the same geoms in the same order.
     """
+    if collision not in COLLISION_MODELS:
+        raise HoloError(None, f"unknown collision model {collision!r} (one of {', '.join(COLLISION_MODELS)})")
     spec = spec or g1()
     mj = mujoco.MjSpec.from_file(str(spec.xml_path))
     _collision_hulls_only(mj)
+    if collision == "minimal":
+        for g in mj.geoms:
+            if g.parent.name != mj.worldbody.name:  # geoms of the world (an MJCF's own floor) are ground
+                g.contype, g.conaffinity = 0, GROUND_BIT
     mj.option.timestep = timestep
     mj.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     for act in list(mj.actuators):
@@ -309,5 +333,5 @@ def _add_floor(mj: mujoco.MjSpec) -> None:
     floor.name = "floor"
     floor.type = mujoco.mjtGeom.mjGEOM_PLANE
     floor.size = np.array([0.0, 0.0, 0.05])
-    floor.contype = 1
-    floor.conaffinity = 1
+    floor.contype = GROUND_BIT
+    floor.conaffinity = GROUND_BIT

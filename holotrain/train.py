@@ -87,7 +87,7 @@ class TrainConfig:
         32 envs, 4 minibatches, a fixed lr (`PPOConfig.compact`), alive bonus 20 (`compact_env`)."""
         if name == "paper":
             return cls(preset="paper", ppo=ppo.PPOConfig.paper(), policy=PolicyConfig.paper(),
-                       env=EnvConfig(num_envs=48))
+                       env=EnvConfig(num_envs=48, collision="full"))
         if name == "compact":
             return cls()
         raise HoloError(None, f"unknown preset {name!r} (paper or compact)")

@@ -2,7 +2,8 @@
 
 Every number defaults to the report's tables ("Observation", "Reward", "Termination", "Domain
 Randomization", "Action and Low-Level Control"). `EnvConfig.deployment()` is the evaluation setting: no
-randomisation, no noise, flat floor, episodes from frame 0 of a whole clip to its end or a fall.
+randomisation, no noise, flat floor, full collision, episodes from frame 0 of a whole clip to its end or a
+fall.
 """
 
 from __future__ import annotations
@@ -143,6 +144,9 @@ class EnvConfig:
     episode_steps: int = 500
     fixed_windows: bool = False
     num_threads: int = 2  # worker threads stepping chunks of environments (1 = in the calling thread)
+    # holodata.robot's COLLISION_MODELS: "minimal" (robot against the ground only) trains faster with the same
+    # tracking metrics; evaluation (`deployment()`) collides the full robot.
+    collision: str = "minimal"
     obs: ObservationConfig = field(default_factory=ObservationConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
@@ -159,6 +163,7 @@ class EnvConfig:
             obs=ObservationConfig(noise=False),
             randomization=RandomizationConfig(enabled=False),
             fixed_windows=True,
+            collision="full",
         )
         return cls(**{**values, **overrides})
 

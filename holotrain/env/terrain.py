@@ -5,20 +5,21 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from holodata.robot import RobotSpec, sim_spec
+from holodata.robot import GROUND_BIT, RobotSpec, sim_spec
 
 HFIELD = "terrain"
 BASE_PLANE = "floor"
 
 
 def build_terrain_model(spec: RobotSpec, timestep: float, cell: float, half_extent: float,
-                        max_height: float) -> mujoco.MjModel:
+                        max_height: float, collision: str = "full") -> mujoco.MjModel:
     """The G1 sim model with a square height field of side 2·half_extent m on a `cell` m grid, and a plane
     beneath it for anything that leaves the field.
 
-    Heights are per environment (`set_terrain`); `max_height` (m) is the elevation range the field can hold.
+    Heights are per environment (`set_terrain`); `max_height` (m) is the elevation range the field can hold;
+    `collision` is `sim_spec`'s.
     """
-    mj = sim_spec(spec, timestep=timestep, floor=False)
+    mj = sim_spec(spec, timestep=timestep, floor=False, collision=collision)
     n = int(round(2 * half_extent / cell)) + 1
     hf = mj.add_hfield()
     hf.name = HFIELD
@@ -31,14 +32,14 @@ def build_terrain_model(spec: RobotSpec, timestep: float, cell: float, half_exte
     field.name = HFIELD
     field.type = mujoco.mjtGeom.mjGEOM_HFIELD
     field.hfieldname = HFIELD
-    field.contype = 1
-    field.conaffinity = 1
+    field.contype = GROUND_BIT
+    field.conaffinity = GROUND_BIT
     plane = mj.worldbody.add_geom()
     plane.name = BASE_PLANE
     plane.type = mujoco.mjtGeom.mjGEOM_PLANE
     plane.size = np.array([0.0, 0.0, 0.05])
-    plane.contype = 1
-    plane.conaffinity = 1
+    plane.contype = GROUND_BIT
+    plane.conaffinity = GROUND_BIT
     return mj.compile()
 
 

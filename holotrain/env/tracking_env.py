@@ -111,9 +111,9 @@ class TrackingEnv:
         rough = rcfg.enabled and rcfg.terrain_height[1] > 0
         if rough:
             model = build_terrain_model(spec, cfg.sim_dt, rcfg.terrain_cell, rcfg.terrain_half_extent,
-                                        rcfg.terrain_height[1])
+                                        rcfg.terrain_height[1], cfg.collision)
         else:
-            model = build_sim_model(spec, timestep=cfg.sim_dt)
+            model = build_sim_model(spec, timestep=cfg.sim_dt, collision=cfg.collision)
         self.model = model
         bodies = np.array([model.body(b).id for b in spec.body_names])
         self.sim = BatchedSim(model, n, bodies, cfg.decimation, cfg.num_threads)

@@ -46,29 +46,32 @@ def kinematic(ref: RobotMotion) -> Rollout:
     return Rollout(robot=ref, ref=ref, clip_frames=ref.num_frames)
 
 
-def deployment_config(noise: bool = False) -> EnvConfig:
+def deployment_config(noise: bool = False, collision: str = "full") -> EnvConfig:
     """One environment stepped in the calling thread (clips are spread over processes, not threads);
-    `noise` adds the training-time actor observation noise (report's table) to the clean deployment."""
+    `noise` adds the training-time actor observation noise (report's table) to the clean deployment;
+    `collision` other than "full" measures what a training collision model changes."""
     return EnvConfig.deployment(num_envs=1, num_threads=1, terminations=TerminationConfig(enabled=False),
-                                obs=ObservationConfig(noise=noise))
+                                obs=ObservationConfig(noise=noise), collision=collision)
 
 
-_ENVS: dict[tuple[str, bool], TrackingEnv] = {}
+_ENVS: dict[tuple[str, bool, str], TrackingEnv] = {}
 
 
-def deployment_env(spec: RobotSpec, source: MotionListSource, noise: bool = False) -> TrackingEnv:
+def deployment_env(spec: RobotSpec, source: MotionListSource, noise: bool = False,
+                   collision: str = "full") -> TrackingEnv:
     """This process's deployment environment for the robot model, built once and reused for every clip.
 
     Building the MuJoCo model costs more than simulating a short clip. A deployment reset takes its clip as
     `windows`, so the source given at construction is never sampled from.
     """
-    key = (str(spec.xml_path), noise)
+    key = (str(spec.xml_path), noise, collision)
     if key not in _ENVS:
-        _ENVS[key] = TrackingEnv(source, deployment_config(noise), spec)
+        _ENVS[key] = TrackingEnv(source, deployment_config(noise, collision), spec)
     return _ENVS[key]
 
 
-def simulate(ref: RobotMotion, controller: Controller, spec: RobotSpec, noise: bool = False) -> Rollout:
+def simulate(ref: RobotMotion, controller: Controller, spec: RobotSpec, noise: bool = False,
+             collision: str = "full") -> Rollout:
     """Run `controller` along `ref` (body states filled) from frame 0 to the end or a fall.
 
     The fall frame is included in the rollout. A non-finite state (the simulation blew up) ends it before
@@ -76,7 +79,7 @@ def simulate(ref: RobotMotion, controller: Controller, spec: RobotSpec, noise: b
     """
     T = ref.num_frames
     source = MotionListSource([ref], spec)
-    env = deployment_env(spec, source, noise)
+    env = deployment_env(spec, source, noise, collision)
     env.rng = np.random.default_rng(0)  # the same noise draws for a clip whatever ran before it in this process
     if controller.obs_dim not in (None, env.obs_dim):
         raise HoloError(None, f"the policy expects {controller.obs_dim} observations, the environment gives "
