@@ -11,7 +11,7 @@ from holodata import rotations as rot
 from holotrain.env import rewards as R
 from holotrain.env import terminations as T
 from holotrain.env.config import EnvConfig, ObservationConfig, RandomizationConfig, RewardConfig, TerminationConfig
-from holotrain.env.frames import heading_rot6d, heading_to_local, projected_gravity, rot6d, rotate, to_local
+from holotrain.env.frames import heading_to_local, projected_gravity, rot6d, rotate, rotation_columns, to_local
 from holotrain.env.observations import ObsLayout
 from holotrain.env.randomization import perturb_initial_state, restitution_to_damping_ratio, sample_physics
 from holotrain.env.reference import ReferenceFrame
@@ -41,8 +41,8 @@ def test_frame_transforms_match_the_rotation_matrix():
     vb = rng.normal(size=(5, 7, 3))
     np.testing.assert_allclose(heading_to_local(heading, vb), to_local(hq[:, None], vb), atol=1e-12)
     qb = rot.quat_normalize(rng.normal(size=(5, 7, 4)))
-    np.testing.assert_allclose(heading_rot6d(heading, qb), rot6d(rot.quat_mul(rot.quat_conj(hq)[:, None], qb)),
-                               atol=1e-12)
+    np.testing.assert_allclose(heading_to_local(heading, rotation_columns(qb)).reshape(5, 7, 6),
+                               rot6d(rot.quat_mul(rot.quat_conj(hq)[:, None], qb)), atol=1e-12)
 
 
 def test_root_relative_positions_and_rotations():

@@ -47,14 +47,14 @@ def heading_to_local(heading: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.stack([c * x + s * y, c * y - s * x, v[..., 2]], axis=-1)
 
 
-def heading_rot6d(heading: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """6D form (`rot6d`) of the orientations q (N, ..., 4) seen from the heading frame: Rz(−heading)·R(q)."""
-    m = rot.quat_to_matrix(q)
-    return np.concatenate([heading_to_local(heading, m[..., :, 0]), heading_to_local(heading, m[..., :, 1])],
-                          axis=-1)
+def rotation_columns(q: np.ndarray) -> np.ndarray:
+    """The first two columns of R(q) (the rotated frame's x and y axes), (..., 4) wxyz → (..., 2, 3)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    cols = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y),
+                     2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)], axis=-1)
+    return cols.reshape(q.shape[:-1] + (2, 3))
 
 
 def rot6d(q: np.ndarray) -> np.ndarray:
     """First two columns of the rotation matrix, (..., 4) → (..., 6): continuous, unlike quaternions."""
-    m = rot.quat_to_matrix(q)
-    return np.concatenate([m[..., :, 0], m[..., :, 1]], axis=-1)
+    return rotation_columns(q).reshape(q.shape[:-1] + (6,))

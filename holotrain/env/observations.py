@@ -27,7 +27,7 @@ import numpy as np
 
 from holodata import rotations as rot
 from holotrain.env.config import ObservationConfig
-from holotrain.env.frames import heading_rot6d, heading_to_local, projected_gravity, rot6d, to_local
+from holotrain.env.frames import GRAVITY_W, heading_to_local, projected_gravity, rot6d, rotation_columns, to_local
 from holotrain.env.reference import ReferenceFrame, ReferenceWindows
 from holotrain.env.sim import RobotState
 
@@ -104,12 +104,14 @@ def proprio_obs(state: RobotState, default_dof_pos: np.ndarray, prev_action: np.
 def reference_obs(windows: ReferenceWindows, rows: np.ndarray, frames: np.ndarray) -> np.ndarray:
     """Reference terms of windows `rows (N,)` at frames (N, K) (K = H + 1), term-major → (N, K·39)."""
     r = rows[:, None]
+    n, k = frames.shape
     quat = windows.body_quat_w[r, frames, 0]  # (N, K, 4): the pelvis
-    n = frames.shape[0]
+    # Gravity, linear and angular velocity of every frame in its pelvis frame, as one rotation (N, K, 3, 3).
+    v = np.stack([np.broadcast_to(GRAVITY_W, (n, k, 3)), windows.body_lin_vel_w[r, frames, 0],
+                  windows.body_ang_vel_w[r, frames, 0]], axis=2)
+    local = to_local(quat[:, :, None], v)
     return np.concatenate([
-        projected_gravity(quat).reshape(n, -1),
-        to_local(quat, windows.body_lin_vel_w[r, frames, 0]).reshape(n, -1),
-        to_local(quat, windows.body_ang_vel_w[r, frames, 0]).reshape(n, -1),
+        local.transpose(0, 2, 1, 3).reshape(n, -1),
         windows.dof_pos[r, frames].reshape(n, -1),
         windows.body_pos_w[r, frames, 0, 2],
     ], axis=-1)
@@ -121,17 +123,13 @@ def privileged_obs(state: RobotState, ref: ReferenceFrame, anchor: int) -> np.nd
     qa, qa_ref = state.body_quat_w[:, anchor], ref.body_quat_w[:, anchor]
     anchor_pos = to_local(qa, ref.body_pos_w[:, anchor] - state.body_pos_w[:, anchor])
     anchor_rot = rot6d(rot.quat_mul(rot.quat_conj(qa), qa_ref))
-    heading = rot.quat_yaw(state.root_quat_w)
-    ref_root = np.concatenate([
-        heading_to_local(heading, ref.body_pos_w[:, 0] - state.root_pos_w),
-        heading_rot6d(heading, ref.body_quat_w[:, 0]),
-        heading_to_local(heading, ref.body_lin_vel_w[:, 0]),
-        heading_to_local(heading, ref.body_ang_vel_w[:, 0]),
-    ], axis=-1)
-    links = np.concatenate([
-        heading_to_local(heading, state.body_pos_w - state.root_pos_w[:, None]),
-        heading_rot6d(heading, state.body_quat_w),
-        heading_to_local(heading, state.body_lin_vel_w),
-        heading_to_local(heading, state.body_ang_vel_w),
-    ], axis=-1).reshape(n, -1)
-    return np.concatenate([anchor_pos, anchor_rot, ref_root, links], axis=-1)
+    # The reference root and then every link as rows of one batch (N, 1 + B, ·), each row (position relative
+    # to the robot pelvis, the two rotation-matrix columns of the 6D form, linear and angular velocity): one
+    # rotation into the heading frame gives both terms in their layout.
+    pos = np.concatenate([ref.body_pos_w[:, :1], state.body_pos_w], axis=1) - state.root_pos_w[:, None]
+    quat = np.concatenate([ref.body_quat_w[:, :1], state.body_quat_w], axis=1)
+    lin = np.concatenate([ref.body_lin_vel_w[:, :1], state.body_lin_vel_w], axis=1)
+    ang = np.concatenate([ref.body_ang_vel_w[:, :1], state.body_ang_vel_w], axis=1)
+    v = np.concatenate([pos[:, :, None], rotation_columns(quat), lin[:, :, None], ang[:, :, None]], axis=2)
+    heading_rows = heading_to_local(rot.quat_yaw(state.root_quat_w), v)
+    return np.concatenate([anchor_pos, anchor_rot, heading_rows.reshape(n, -1)], axis=-1)

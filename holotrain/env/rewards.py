@@ -19,13 +19,13 @@ from holotrain.env.sim import RobotState
 
 
 def root_relative_pos(body_pos_w: np.ndarray, root_pos_w: np.ndarray, root_quat_w: np.ndarray) -> np.ndarray:
-    """Body positions (N, K, 3) in the root frame: R_rootᵀ(p_b − p_root)."""
-    return to_local(root_quat_w[:, None], body_pos_w - root_pos_w[:, None])
+    """Body positions (..., K, 3) in the root frame: R_rootᵀ(p_b − p_root); root (..., 3), (..., 4)."""
+    return to_local(root_quat_w[..., None, :], body_pos_w - root_pos_w[..., None, :])
 
 
 def root_relative_quat(body_quat_w: np.ndarray, root_quat_w: np.ndarray) -> np.ndarray:
-    """Body orientations (N, K, 4) relative to the root: q_root⁻¹ ⊗ q_b."""
-    q = np.broadcast_to(rot.quat_conj(root_quat_w)[:, None], body_quat_w.shape)
+    """Body orientations (..., K, 4) relative to the root (..., 4): q_root⁻¹ ⊗ q_b."""
+    q = np.broadcast_to(rot.quat_conj(root_quat_w)[..., None, :], body_quat_w.shape)
     return rot.quat_mul(q, body_quat_w)
 
 
@@ -62,13 +62,14 @@ def root_vel_ratio(vel: np.ndarray, ref_vel: np.ndarray, eps: float, sigma: floa
 
 def five_point_local(body_pos_w: np.ndarray, body_quat_w: np.ndarray, root: int, points: np.ndarray,
                      torso: int, torso_offset: float) -> np.ndarray:
-    """The five points of B5 in the pelvis frame, (N, 5, 3); the torso's point is lifted `torso_offset` m
-    along the torso's z axis. `points` are body indices of B5 and must contain `torso`."""
-    pos = body_pos_w[:, points].copy()
+    """The five points of B5 in the pelvis frame, (..., 5, 3) from bodies (..., B, ·); the torso's point is
+    lifted `torso_offset` m along the torso's z axis. `points` are body indices of B5 and must contain
+    `torso`."""
+    pos = body_pos_w[..., points, :]  # fancy indexing: a copy
     k = int(np.flatnonzero(points == torso)[0])
-    z = np.broadcast_to(np.array([0.0, 0.0, torso_offset]), pos[:, k].shape)
-    pos[:, k] += rotate(body_quat_w[:, torso], z)
-    return root_relative_pos(pos, body_pos_w[:, root], body_quat_w[:, root])
+    z = np.broadcast_to(np.array([0.0, 0.0, torso_offset]), pos[..., k, :].shape)
+    pos[..., k, :] += rotate(body_quat_w[..., torso, :], z)
+    return root_relative_pos(pos, body_pos_w[..., root, :], body_quat_w[..., root, :])
 
 
 def five_point(local: np.ndarray, ref_local: np.ndarray, sigma: float) -> np.ndarray:
@@ -113,30 +114,29 @@ def compute_rewards(cfg: RewardConfig, bodies: RewardBodies, state: RobotState, 
                     action: np.ndarray, prev_action: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Total reward (N,) and every unweighted term (N,) by name."""
     k = bodies.key
-    root_q, ref_root_q = state.body_quat_w[:, 0], ref.body_quat_w[:, 0]
-    rel = root_relative_pos(state.body_pos_w[:, k], state.body_pos_w[:, 0], root_q)
-    ref_rel = root_relative_pos(ref.body_pos_w[:, k], ref.body_pos_w[:, 0], ref_root_q)
-    qrel = root_relative_quat(state.body_quat_w[:, k], root_q)
-    ref_qrel = root_relative_quat(ref.body_quat_w[:, k], ref_root_q)
-    local = five_point_local(state.body_pos_w, state.body_quat_w, 0, bodies.five_point, bodies.torso,
-                             cfg.five_point_torso_offset)
-    ref_local = five_point_local(ref.body_pos_w, ref.body_quat_w, 0, bodies.five_point, bodies.torso,
-                                 cfg.five_point_torso_offset)
+    # Robot and reference stacked on a leading axis (2, N, ...), so that each transform runs once for both.
+    pos, quat = np.stack([state.body_pos_w, ref.body_pos_w]), np.stack([state.body_quat_w, ref.body_quat_w])
+    root_q = quat[:, :, 0]
+    rel = root_relative_pos(pos[:, :, k], pos[:, :, 0], root_q)
+    qrel = root_relative_quat(quat[:, :, k], root_q)
+    local = five_point_local(pos, quat, 0, bodies.five_point, bodies.torso, cfg.five_point_torso_offset)
+    # Root linear and angular velocity, each side in its own pelvis frame: (2, N, 2, 3).
+    root_vel = to_local(root_q[:, :, None], np.stack([
+        np.stack([state.body_lin_vel_w[:, 0], state.body_ang_vel_w[:, 0]], axis=1),
+        np.stack([ref.body_lin_vel_w[:, 0], ref.body_ang_vel_w[:, 0]], axis=1)]))
     terms = {
         "alive": alive(action.shape[0]),
-        "key_body_pos": key_body_pos(rel, ref_rel, cfg.key_body_pos_sigma),
-        "key_body_rot": key_body_rot(qrel, ref_qrel, cfg.key_body_rot_sigma),
+        "key_body_pos": key_body_pos(rel[0], rel[1], cfg.key_body_pos_sigma),
+        "key_body_rot": key_body_rot(qrel[0], qrel[1], cfg.key_body_rot_sigma),
         "key_body_lin_vel": key_body_vel(state.body_lin_vel_w[:, k], ref.body_lin_vel_w[:, k],
                                          cfg.key_body_lin_vel_sigma),
         "key_body_ang_vel": key_body_vel(state.body_ang_vel_w[:, k], ref.body_ang_vel_w[:, k],
                                          cfg.key_body_ang_vel_sigma),
-        "root_lin_vel_ratio": root_vel_ratio(
-            to_local(root_q, state.body_lin_vel_w[:, 0]), to_local(ref_root_q, ref.body_lin_vel_w[:, 0]),
-            cfg.ratio_eps, cfg.root_ratio_sigma),
-        "root_ang_vel_ratio": root_vel_ratio(
-            to_local(root_q, state.body_ang_vel_w[:, 0]), to_local(ref_root_q, ref.body_ang_vel_w[:, 0]),
-            cfg.ratio_eps, cfg.root_ratio_sigma),
-        "five_point": five_point(local, ref_local, cfg.five_point_sigma),
+        "root_lin_vel_ratio": root_vel_ratio(root_vel[0, :, 0], root_vel[1, :, 0], cfg.ratio_eps,
+                                             cfg.root_ratio_sigma),
+        "root_ang_vel_ratio": root_vel_ratio(root_vel[0, :, 1], root_vel[1, :, 1], cfg.ratio_eps,
+                                             cfg.root_ratio_sigma),
+        "five_point": five_point(local[0], local[1], cfg.five_point_sigma),
         "action_rate": action_rate(action, prev_action),
         "joint_acc": joint_acc(state.dof_acc),
         "joint_limit": joint_limit(state.dof_pos, bodies.dof_lower, bodies.dof_upper),
