@@ -71,8 +71,12 @@ class MotionListSource:
         if len(fps) != 1:
             raise HoloError(None, f"all reference motions must share one frame rate, got {sorted(fps)}")
         self.fps = fps.pop()
-        self._clips = [self._arrays(m.with_bodies(spec)) for m in motions]
+        clips = [self._arrays(m.with_bodies(spec)) for m in motions]
         self.lengths = np.array([m.num_frames for m in motions], dtype=np.int64)
+        # All clips end to end, one C-ordered array per key, so that cutting windows is one gather per key
+        # (concatenate keeps its inputs' layout, and FK's body arrays are not C-ordered).
+        self._frames = {k: np.ascontiguousarray(np.concatenate([c[k] for c in clips])) for k in WINDOW_KEYS}
+        self._first = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
         w = self.lengths.astype(np.float64) if weights is None else np.asarray(weights, dtype=np.float64)
         if w.shape != (len(motions),) or np.any(w < 0) or w.sum() <= 0:
             raise HoloError(None, "weights must be one non-negative number per motion, not all zero")
@@ -89,7 +93,7 @@ class MotionListSource:
 
     @property
     def num_clips(self) -> int:
-        return len(self._clips)
+        return len(self.lengths)
 
     def windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict:
         """Windows of `length` frames from clip `clip_index[i]`, frame `start[i]` on (padded as above)."""
@@ -97,7 +101,8 @@ class MotionListSource:
         frames = starts[:, None] + np.arange(length)[None, :]
         valid = np.minimum(self.lengths[clips] - starts, length)
         frames = np.minimum(frames, (starts + valid - 1)[:, None])
-        out = {k: np.stack([self._clips[c][k][f] for c, f in zip(clips, frames, strict=True)]) for k in WINDOW_KEYS}
+        rows = self._first[clips][:, None] + frames
+        out = {k: self._frames[k][rows] for k in WINDOW_KEYS}
         out.update(clip_index=clips, start=starts, fps=self.fps, valid_length=valid)
         return out
 

@@ -52,10 +52,6 @@ class RobotState:
     body_ang_vel_w: np.ndarray
     contact_force: np.ndarray
 
-    def take(self, rows: np.ndarray) -> RobotState:
-        """The state of environments `rows` only."""
-        return RobotState(**{k: v[rows] for k, v in self.__dict__.items()})
-
 
 # The arrays `_gather` fills, which `state()` reads: saved with the physics so that a restored simulation
 # reports exactly what it did (contact forces belong to the last step's contacts, not to a fresh forward pass).
@@ -161,25 +157,31 @@ class BatchedSim:
             # The free joint's angular velocity is expressed in the body frame.
             d.qvel[3:6] += to_local(d.qpos[3:7], ang_w[k])
 
-    def state(self) -> RobotState:
-        """The batched state of all environments after the last `step` or `set_state`."""
+    def state(self, rows: np.ndarray | None = None) -> RobotState:
+        """The batched state of all environments, or of environments `rows` only, after the last `step` or
+        `set_state`."""
         b = self.bodies
-        quat = self._xquat[:, b]
-        pos = self._xpos[:, b]
-        ang = self._cvel[:, b, 0:3]
+        # Fancy indexing copies, so the state never changes under its reader when the simulation steps on.
+        rows = np.arange(self.num_envs) if rows is None else rows
+        bodies = (rows[:, None], b)
+        quat = self._xquat[bodies]
+        pos = self._xpos[bodies]
+        cvel = self._cvel[bodies]
+        ang = cvel[..., 0:3]
         # cvel's linear part is the velocity of the point at the subtree centre of mass; move it to the origin.
-        lin = self._cvel[:, b, 3:6] + cross(ang, pos - self._com[:, b])
+        lin = cvel[..., 3:6] + cross(ang, pos - self._com[bodies])
+        qpos, qvel = self._qpos[rows], self._qvel[rows]
         return RobotState(
-            root_pos_w=self._qpos[:, 0:3].copy(),
-            root_quat_w=rot.quat_normalize(self._qpos[:, 3:7]),
-            root_lin_vel_w=self._qvel[:, 0:3].copy(),
-            root_ang_vel_b=self._qvel[:, 3:6].copy(),
-            dof_pos=self._qpos[:, 7:].copy(),
-            dof_vel=self._qvel[:, 6:].copy(),
-            dof_acc=self._qacc[:, 6:].copy(),
+            root_pos_w=qpos[:, 0:3],
+            root_quat_w=rot.quat_normalize(qpos[:, 3:7]),
+            root_lin_vel_w=qvel[:, 0:3],
+            root_ang_vel_b=qvel[:, 3:6],
+            dof_pos=qpos[:, 7:],
+            dof_vel=qvel[:, 6:],
+            dof_acc=self._qacc[rows][:, 6:],
             body_pos_w=pos,
             body_quat_w=quat,
             body_lin_vel_w=lin,
             body_ang_vel_w=ang,
-            contact_force=np.linalg.norm(self._cfrc[:, b, 3:6], axis=-1),
+            contact_force=np.linalg.norm(self._cfrc[bodies][..., 3:6], axis=-1),
         )

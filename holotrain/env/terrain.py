@@ -54,11 +54,14 @@ def set_terrain(model: mujoco.MjModel, rng: np.random.Generator, amplitude: floa
     h = model.hfield(HFIELD)
     g = model.geom(HFIELD)
     nrow, ncol = int(h.nrow[0]), int(h.ncol[0])
-    coarse = rng.random(((nrow + 1) // 2, (ncol + 1) // 2))
-    heights = np.repeat(np.repeat(coarse, 2, axis=0), 2, axis=1)[:nrow, :ncol]
     elevation = float(h.size[2])
     scale = min(amplitude / elevation, 1.0)
+    coarse = rng.random(((nrow + 1) // 2, (ncol + 1) // 2)) * scale
     start = int(model.hfield_adr[h.id])
-    model.hfield_data[start:start + nrow * ncol] = (heights * scale).ravel()
+    heights = model.hfield_data[start:start + nrow * ncol].reshape(nrow, ncol)
+    for i in (0, 1):  # each coarse value fills its 2×2 block (an odd grid's last row and column get one)
+        for j in (0, 1):
+            block = heights[i::2, j::2]
+            block[:] = coarse[:block.shape[0], :block.shape[1]]
     g.pos[:] = (center_xy[0], center_xy[1], -0.5 * scale * elevation)
     model.geom(BASE_PLANE).pos[2] = -0.5 * scale * elevation - 0.01

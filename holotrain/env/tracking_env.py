@@ -295,7 +295,7 @@ class TrackingEnv:
             raise RuntimeError("call reset() before step()")
         action = np.asarray(action, dtype=np.float64).reshape(self.num_envs, self.num_actions)
         n = self.num_envs
-        self.actions = np.roll(self.actions, 1, axis=1)
+        self.actions[:, 1:] = self.actions[:, :-1]  # in place (numpy buffers the overlap): a_{t−d} → slot d + 1
         self.actions[:, 0] = action
         applied = self.actions[np.arange(n), self.delay]
         target = self.default_dof_pos + self.action_scale * applied
@@ -332,7 +332,7 @@ class TrackingEnv:
             if not self.cfg.fixed_windows:
                 self.windows.write(done, self._sample(done.size))
             self._reset_envs(done)
-            nxt = _merge_rows(final, self._observe(self.sim.state().take(done), done), done)
+            nxt = _merge_rows(final, self._observe(self.sim.state(done), done), done)
         return StepOutput(
             obs=nxt.obs, critic_obs=nxt.critic_obs, aux=nxt.aux, reward=reward, terminated=failed,
             truncated=truncated, final_obs=final.obs, final_critic_obs=final.critic_obs, reward_terms=terms,
