@@ -301,7 +301,7 @@ def main(argv=None) -> int:
         ppo_res = {**bench_train_ppo.ppo_speedup(), **bench_train_ppo.iteration_split()}
         res.update(ppo_res)
     if args.json:
-        print(json.dumps(res, indent=2))
+        print(json.dumps(res))
         return 0
     print(f"(a) environment throughput: {n} G1 environments ({train.cfg.collision} collision), {args.threads} "
           f"threads, {args.steps} control steps of 4 physics steps, best of {args.repeats}")
