@@ -71,7 +71,7 @@ def test_config_toml_round_trip_and_partial_files(tmp_path):
     assert cfg.iterations == 7 and cfg.ppo.rollout_steps == 4 and cfg.policy.critic_hidden == (32, 32)
     assert cfg.ppo.gamma == 0.99 and cfg.env.num_envs == 2
     # The paper preset keeps the report's environment and schedule; compact changes what README lists.
-    assert paper.env == EnvConfig(num_envs=48) and paper.ppo == train.ppo.PPOConfig()
+    assert paper.env == EnvConfig(num_envs=48, collision="full") and paper.ppo == train.ppo.PPOConfig()
     assert paper.env.action_offset == "default" and not paper.env.sampling.adaptive
     assert cfg.env.rewards == dataclasses.replace(EnvConfig().rewards, alive=1.0, action_rate=-0.05,
                                                    joint_limit=-1.0)

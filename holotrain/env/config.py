@@ -2,7 +2,8 @@
 
 Every number defaults to the report's tables ("Observation", "Reward", "Termination", "Domain
 Randomization", "Action and Low-Level Control"). `EnvConfig.deployment()` is the evaluation setting: no
-randomisation, no noise, flat floor, episodes from frame 0 of a whole clip to its end or a fall.
+randomisation, no noise, flat floor, full collision, episodes from frame 0 of a whole clip to its end or a
+fall.
 """
 
 from __future__ import annotations
@@ -172,6 +173,9 @@ class EnvConfig:
     # "default": q_tar = q0 + s ⊙ a (the report). "reference": q_tar = q̂_{t+1} + s ⊙ a, a residual on the
     # reference's next joint angles, so that a = 0 is PD replay and the policy learns only the corrections.
     action_offset: str = "default"
+    # holodata.robot's COLLISION_MODELS: "minimal" (robot against the ground only) trains faster with the same
+    # tracking metrics; evaluation (`deployment()`) collides the full robot.
+    collision: str = "minimal"
     obs: ObservationConfig = field(default_factory=ObservationConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
@@ -193,6 +197,7 @@ class EnvConfig:
             obs=ObservationConfig(noise=False),
             randomization=RandomizationConfig(enabled=False),
             fixed_windows=True,
+            collision="full",
         )
         return cls(**{**values, **overrides})
 

@@ -117,9 +117,9 @@ class TrackingEnv:
         rough = rcfg.enabled and rcfg.terrain_height[1] > 0
         if rough:
             model = build_terrain_model(spec, cfg.sim_dt, rcfg.terrain_cell, rcfg.terrain_half_extent,
-                                        rcfg.terrain_height[1])
+                                        rcfg.terrain_height[1], cfg.collision)
         else:
-            model = build_sim_model(spec, timestep=cfg.sim_dt)
+            model = build_sim_model(spec, timestep=cfg.sim_dt, collision=cfg.collision)
         self.model = model
         bodies = np.array([model.body(b).id for b in spec.body_names])
         self.sim = BatchedSim(model, n, bodies, cfg.decimation, cfg.num_threads)
@@ -315,7 +315,7 @@ class TrackingEnv:
             raise RuntimeError("call reset() before step()")
         action = np.asarray(action, dtype=np.float64).reshape(self.num_envs, self.num_actions)
         n = self.num_envs
-        self.actions = np.roll(self.actions, 1, axis=1)
+        self.actions[:, 1:] = self.actions[:, :-1]  # in place (numpy buffers the overlap): a_{t−d} → slot d + 1
         self.actions[:, 0] = action
         applied = self.actions[np.arange(n), self.delay]
         rows = np.arange(n)
@@ -358,7 +358,7 @@ class TrackingEnv:
             if not self.cfg.fixed_windows:
                 self.windows.write(done, self._sample(done.size))
             self._reset_envs(done)
-            nxt = _merge_rows(final, self._observe(self.sim.state().take(done), done), done)
+            nxt = _merge_rows(final, self._observe(self.sim.state(done), done), done)
         return StepOutput(
             obs=nxt.obs, critic_obs=nxt.critic_obs, aux=nxt.aux, reward=reward, terminated=failed,
             truncated=truncated, final_obs=final.obs, final_critic_obs=final.critic_obs, reward_terms=terms,

@@ -38,32 +38,34 @@ def kinematic(ref: RobotMotion) -> Rollout:
     return Rollout(robot=ref, ref=ref, clip_frames=ref.num_frames)
 
 
-def deployment_config(noise: bool = False, interface: dict | None = None) -> EnvConfig:
+def deployment_config(noise: bool = False, interface: dict | None = None, collision: str = "full") -> EnvConfig:
     """One environment stepped in the calling thread (clips are spread over processes, not threads);
     `noise` adds the training-time actor observation noise (report's table) to the clean deployment;
-    `interface` is the policy's (`EnvConfig.interface`: its action offset and observation terms)."""
+    `interface` is the policy's (`EnvConfig.interface`: its action offset and observation terms);
+    `collision` other than "full" measures what a training collision model changes."""
     return EnvConfig.deployment(num_envs=1, num_threads=1, terminations=TerminationConfig(enabled=False),
-                                obs=ObservationConfig(noise=noise)).with_interface(interface)
+                                obs=ObservationConfig(noise=noise), collision=collision).with_interface(interface)
 
 
 _ENVS: dict[tuple, TrackingEnv] = {}
 
 
 def deployment_env(spec: RobotSpec, source: MotionListSource, noise: bool = False,
-                   interface: dict | None = None) -> TrackingEnv:
-    """This process's deployment environment for the robot model and policy interface, built once and reused
-    for every clip.
+                   interface: dict | None = None, collision: str = "full") -> TrackingEnv:
+    """This process's deployment environment for the robot model, policy interface and collision model, built
+    once and reused for every clip.
 
     Building the MuJoCo model costs more than simulating a short clip. A deployment reset takes its clip as
     `windows`, so the source given at construction is never sampled from.
     """
-    key = (str(spec.xml_path), noise, tuple(sorted((interface or {}).items())))
+    key = (str(spec.xml_path), noise, tuple(sorted((interface or {}).items())), collision)
     if key not in _ENVS:
-        _ENVS[key] = TrackingEnv(source, deployment_config(noise, interface), spec)
+        _ENVS[key] = TrackingEnv(source, deployment_config(noise, interface, collision), spec)
     return _ENVS[key]
 
 
-def simulate(ref: RobotMotion, controller: Controller, spec: RobotSpec, noise: bool = False) -> Rollout:
+def simulate(ref: RobotMotion, controller: Controller, spec: RobotSpec, noise: bool = False,
+             collision: str = "full") -> Rollout:
     """Run `controller` along `ref` (body states filled) from frame 0 to the end or a fall.
 
     The fall frame is included in the rollout. A non-finite state (the simulation blew up) ends it before
@@ -71,7 +73,7 @@ def simulate(ref: RobotMotion, controller: Controller, spec: RobotSpec, noise: b
     """
     T = ref.num_frames
     source = MotionListSource([ref], spec)
-    env = deployment_env(spec, source, noise, controller.interface)
+    env = deployment_env(spec, source, noise, controller.interface, collision)
     env.rng = np.random.default_rng(0)  # the same noise draws for a clip whatever ran before it in this process
     if controller.obs_dim not in (None, env.obs_dim):
         raise HoloError(None, f"the policy expects {controller.obs_dim} observations, the environment gives "
