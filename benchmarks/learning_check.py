@@ -32,6 +32,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from holodata.errors import json_safe
+
 REPO = Path(__file__).resolve().parents[1]
 WALK = REPO.parent / "shared" / "data" / "g1_csv" / "walk1_subject1.csv"
 EVAL_KEYS = ("mpkpe_mm", "mpjpe_rad", "root_vel_err_mm_per_frame")
@@ -106,15 +108,6 @@ def check(root: Path, args) -> dict:
     }
 
 
-def _nan_to_none(obj):
-    """NaN (no episode finished yet) as JSON null: NaN is not JSON."""
-    if isinstance(obj, dict):
-        return {k: _nan_to_none(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_nan_to_none(v) for v in obj]
-    return None if isinstance(obj, float) and obj != obj else obj
-
-
 def report(res: dict) -> str:
     lines = [f"trained {res['minutes']:.1f} min, {res['env_steps']:,} env steps, {res['iterations']} iterations",
              f"{'':10} {'success':>8} {'MPKPE mm':>9} {'MPJPE rad':>10} {'vel mm/f':>9}"]
@@ -147,7 +140,7 @@ def main() -> int:
     except StageFailed as e:
         print(f"learning_check: {e}", file=sys.stderr)
         return 1
-    print(json.dumps(_nan_to_none(res), allow_nan=False) if args.json else report(res))
+    print(json.dumps(json_safe(res), allow_nan=False) if args.json else report(res))
     return 0
 
 

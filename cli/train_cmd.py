@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from holodata.errors import HoloError
+from holodata.errors import HoloError, json_safe
 
 from .common import console, fail, print_json
 
@@ -123,8 +122,7 @@ def _run(trainer, iterations: int, quiet: bool, max_seconds: float | None) -> di
             console.print(f"checkpoint: {checkpoint}; curves: {curve}", highlight=False)
     return {"run": str(trainer.run_dir), "iteration": trainer.iteration, "checkpoint": str(checkpoint),
             "learning_curve": None if curve is None else str(curve),
-            # NaN (no episode finished yet) is not JSON; null is.
-            "metrics": {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in metrics.items()}}
+            "metrics": json_safe(metrics)}
 
 
 def register(app: typer.Typer) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import hashlib
+import math
 import os
 import re
 import tempfile
@@ -135,6 +136,16 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def json_safe(obj):
+    """`obj` (nested dicts and lists) with every non-finite float as None: NaN and Inf are not JSON, and
+    strict readers reject them; null is what a metric with too few frames, or no episode yet, has."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return None if isinstance(obj, float) and not math.isfinite(obj) else obj
 
 
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:

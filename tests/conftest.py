@@ -51,3 +51,20 @@ def run_holo(*args, env: dict | None = None, unset: tuple[str, ...] = (), fsize:
                           capture_output=True, text=True, timeout=timeout,
                           preexec_fn=limit_file_size if fsize is not None else None)
 
+
+
+def policy_files(folder: Path, seed: int) -> tuple[Path, Path]:
+    """An untrained compact policy (weights from `seed`), saved as a checkpoint and exported to ONNX in
+    `folder`: (policy.pt, policy.onnx)."""
+    import torch
+
+    from holotrain.config import PolicyConfig
+    from holotrain.export import export_onnx
+    from holotrain.policy import Policy, save_policy
+
+    torch.manual_seed(seed)
+    policy = Policy(PolicyConfig.compact()).eval()
+    ckpt, onnx_path = folder / "policy.pt", folder / "policy.onnx"
+    save_policy(policy, ckpt)
+    export_onnx(policy, onnx_path)
+    return ckpt, onnx_path

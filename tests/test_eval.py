@@ -24,9 +24,8 @@ from holotrain.config import PolicyConfig
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, find_clips, suite_clips
 from holotrain.evaluation.runner import EvalSettings, evaluate, evaluate_clip, render_videos, write_outputs
-from holotrain.export import export_onnx
 from holotrain.policy import Policy, save_policy
-from tests.conftest import SHARED_DATA, requires_shared
+from tests.conftest import SHARED_DATA, policy_files, requires_shared
 
 pytestmark = requires_shared
 runner = CliRunner()
@@ -103,11 +102,7 @@ def test_pd_replay_on_the_walking_clip_falls_with_finite_metrics_dump_and_video(
 
 
 def test_onnx_and_pytorch_versions_of_one_policy_give_the_same_metrics(clips, tmp_path):
-    torch.manual_seed(0)
-    policy = Policy(PolicyConfig.compact()).eval()
-    ckpt, onnx_path = tmp_path / "policy.pt", tmp_path / "policy.onnx"
-    save_policy(policy, ckpt)
-    export_onnx(policy, onnx_path)
+    ckpt, onnx_path = policy_files(tmp_path, seed=0)
     clip = [c for c in find_clips(clips / "short") if c.dataset == "omomo"][0]
     rows = [evaluate_clip(clip, EvalSettings(str(p), out=None)) for p in (ckpt, onnx_path)]
     assert rows[0]["frames"] == rows[1]["frames"] and rows[0]["failure_frame"] == rows[1]["failure_frame"]

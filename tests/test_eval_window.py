@@ -19,9 +19,8 @@ from holodata.robot import g1
 from holotrain.config import PolicyConfig
 from holotrain.evaluation.clips import find_clips, window_clips
 from holotrain.evaluation.runner import EvalSettings, evaluate, evaluate_clip
-from holotrain.export import export_onnx
 from holotrain.policy import Policy, save_policy
-from tests.conftest import SHARED_DATA, requires_shared
+from tests.conftest import SHARED_DATA, policy_files, requires_shared
 
 pytestmark = requires_shared
 runner = CliRunner()
@@ -101,11 +100,7 @@ def test_a_window_scores_exactly_like_its_frames_sliced_out_as_their_own_clip(wa
 
 
 def test_onnx_windows_match_the_checkpoint_windows(walk, tmp_path):
-    torch.manual_seed(4)
-    policy = Policy(PolicyConfig.compact()).eval()
-    ckpt, onnx_path = tmp_path / "policy.pt", tmp_path / "policy.onnx"
-    save_policy(policy, ckpt)
-    export_onnx(policy, onnx_path)
+    ckpt, onnx_path = policy_files(tmp_path, seed=4)
     windows = window_clips(find_clips(walk / "db"), 10, g1())[5:8]
     by_torch = evaluate(windows, EvalSettings(str(ckpt), out=None))
     by_onnx = evaluate(windows, EvalSettings(str(onnx_path), out=None))

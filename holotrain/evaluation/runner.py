@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from holodata import offscreen
-from holodata.errors import HoloError, write_text_atomic
+from holodata.errors import HoloError, json_safe, write_text_atomic
 from holodata.holonpz import motion_arrays, write_holomotion_npz
 from holodata.robot import RobotSpec, g1
 from holodata.workers import run_jobs
@@ -227,15 +227,6 @@ def write_outputs(result: EvalResult, settings: EvalSettings, out: str | os.Path
         "missing_datasets": [{"dataset": d, "why": w} for d, w in missing],
         "failed_clips": [{"clip": c, "error": e} for c, e in result.errors],
     }
-    summary = _nan_to_none(summary)
+    summary = json_safe(summary)
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
-
-
-def _nan_to_none(obj):
-    """NaN (a metric with too few frames) as JSON null: NaN is not JSON, and other readers reject it."""
-    if isinstance(obj, dict):
-        return {k: _nan_to_none(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_nan_to_none(v) for v in obj]
-    return None if isinstance(obj, float) and obj != obj else obj
