@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.convert import convert_file
-from holodata.holonpz import write_holomotion_npz
-from holodata.motiondb import MotionDB
-from holodata.pack import pack
-from holodata.robot import g1
+from holodata.core.robot import g1
+from holodata.formats.holonpz import write_holomotion_npz
+from holodata.formats.peers import convert_file
+from holodata.pack.motiondb import MotionDB
+from holodata.pack.writer import pack
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from holodata.convert import convert_file
-from holodata.holonpz import write_holomotion_npz
-from holodata.robot import g1
+from holodata.core.robot import g1
+from holodata.formats.holonpz import write_holomotion_npz
+from holodata.formats.peers import convert_file
 from holotrain.config import PolicyConfig
 from holotrain.env import MotionListSource, TrackingEnv
 from holotrain.evaluation.clips import find_clips

@@ -26,8 +26,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from holodata.importer import import_file  # noqa: E402
-from holodata.smpl import read_amass, smpl_fk, template_rest_joints  # noqa: E402
+from holodata.formats.smpl import read_amass, smpl_fk, template_rest_joints  # noqa: E402
+from holodata.ingest.importer import import_file  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 

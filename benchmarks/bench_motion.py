@@ -17,9 +17,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.motion import DEFAULT_ANG_VEL, RobotMotion, compute_body_states
-from holodata.robot import g1
+from holodata.core import rotations as rot
+from holodata.core.robot import g1
+from holodata.formats.motion import DEFAULT_ANG_VEL, RobotMotion, compute_body_states
 
 SHARED_WALK = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "g1_csv" / "walk1_subject1.csv"
 
@@ -28,7 +28,7 @@ def long_clip(frames: int) -> RobotMotion:
     """The real walking clip tiled to `frames` (or a synthetic sway when ../shared is absent)."""
     spec = g1()
     if SHARED_WALK.is_file():
-        from holodata.convert import convert_file
+        from holodata.formats.peers import convert_file
 
         base = convert_file(SHARED_WALK)
         reps = int(np.ceil(frames / base.num_frames))

@@ -28,9 +28,9 @@ import mink
 import mujoco
 import numpy as np
 
-from holodata.contacts import ContactChecker
-from holodata.human import resample
-from holodata.importer import import_file
+from holodata.core.contacts import ContactChecker
+from holodata.formats.human import resample
+from holodata.ingest.importer import import_file
 from holodata.retarget import (
     Retargeter,
     SolveStats,

@@ -25,15 +25,15 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from holodata.motion import RobotMotion  # noqa: E402
-from holodata.score import Scorer  # noqa: E402
+from holodata.formats.motion import RobotMotion  # noqa: E402
+from holodata.score.scorer import Scorer  # noqa: E402
 
 WALK = Path(__file__).resolve().parents[2] / "shared" / "data" / "g1_csv" / "walk1_subject1.csv"
 
 
 def long_clip(scorer: Scorer, repeat: int) -> tuple[RobotMotion, str]:
     if WALK.is_file():
-        from holodata.convert import convert_file
+        from holodata.formats.peers import convert_file
 
         m = convert_file(WALK)
         source = f"{WALK.name} x{repeat}"

@@ -32,8 +32,8 @@ from mujoco import rollout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from holodata.motion import RobotMotion  # noqa: E402
-from holodata.robot import build_sim_model, g1  # noqa: E402
+from holodata.core.robot import build_sim_model, g1  # noqa: E402
+from holodata.formats.motion import RobotMotion  # noqa: E402
 from holotrain.env import EnvConfig, MotionListSource, TrackingEnv  # noqa: E402
 from holotrain.env.frames import to_local  # noqa: E402
 
@@ -111,7 +111,7 @@ def start_states(source: MotionListSource, n: int) -> tuple[np.ndarray, np.ndarr
 def reference_source() -> MotionListSource:
     """The walking clip when ../shared is there, else 20 s of standing in the default pose."""
     if WALK.is_file():
-        from holodata.convert import convert_file
+        from holodata.formats.peers import convert_file
 
         return MotionListSource([convert_file(WALK)])
     spec = g1()

@@ -8,8 +8,9 @@ import warnings
 import typer
 from typer.core import TyperGroup
 
+from holodata.core.errors import HoloError, one_line_warning
+
 from .common import console, fail
-from holodata.errors import HoloError, one_line_warning
 
 INTERRUPTED = "interrupted; finished outputs are kept, rerun to continue"
 

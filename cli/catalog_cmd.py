@@ -10,11 +10,11 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata.catalog import query, query_sql, read_catalog, summarize, verify_catalog, verify_database
-from holodata.errors import HoloError, atomic_write
-from holodata.integrity import record_checksums
-from holodata.motiondb import MANIFEST, MotionDB
-from holodata.sources import default_catalog_dir, load_sources
+from holodata.catalog.clips import query, query_sql, read_catalog, summarize, verify_catalog, verify_database
+from holodata.catalog.sources import default_catalog_dir, load_sources
+from holodata.core.errors import HoloError, atomic_write
+from holodata.pack.integrity import record_checksums
+from holodata.pack.motiondb import MANIFEST, MotionDB
 
 from .common import console, fail, print_json, progress, stdout
 

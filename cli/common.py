@@ -11,9 +11,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from holodata.inputs import expand_inputs  # noqa: F401
-from holodata.npzio import json_default
-from holodata.workers import run_jobs
+from holodata.core.inputs import expand_inputs  # noqa: F401
+from holodata.core.npzio import json_default
+from holodata.core.workers import run_jobs
 
 # Progress, messages and errors. soft_wrap: a message is never broken into lines at the terminal's (or, piped,
 # rich's default 80) width, so that an error stays one line that scripts and `grep` can read.

@@ -11,7 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata.errors import HoloError, writable_dir
+from holodata.core.errors import HoloError, writable_dir
 
 from .common import console, fail, print_json, progress, stdout
 

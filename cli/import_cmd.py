@@ -7,9 +7,9 @@ from pathlib import Path
 
 import typer
 
-from holodata.human import save_human
-from holodata.importer import FORMATS, SUFFIXES, import_file
-from holodata.inputs import output_clashes
+from holodata.core.inputs import output_clashes
+from holodata.formats.human import save_human
+from holodata.ingest.importer import FORMATS, SUFFIXES, import_file
 
 from .common import console, expand_inputs, print_json, run_batch
 

@@ -7,10 +7,10 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from holodata.errors import HoloError
-from holodata.motion import DEFAULT_ANG_VEL
-from holodata.pack import COMPRESSIONS, pack
-from holodata.robot import g1
+from holodata.core.errors import HoloError
+from holodata.core.robot import g1
+from holodata.formats.motion import DEFAULT_ANG_VEL
+from holodata.pack.writer import COMPRESSIONS, pack
 
 from .common import console, expand_inputs, fail, print_json, progress
 

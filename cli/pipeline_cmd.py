@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 from holodata.pipeline import PipelineConfig, RunSummary, Source, collect_jobs, load_pipeline, run_pipeline
 
 from .common import console, fail, print_json, progress, stdout

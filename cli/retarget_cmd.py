@@ -9,9 +9,9 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata.inputs import output_clashes
+from holodata.core.inputs import output_clashes
+from holodata.core.workers import run_jobs
 from holodata.retarget import retarget_file
-from holodata.workers import run_jobs
 
 from .common import console, expand_inputs, print_json, progress, stdout
 

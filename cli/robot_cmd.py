@@ -5,8 +5,8 @@ from __future__ import annotations
 import typer
 from rich.table import Table
 
-from holodata.errors import HoloError
-from holodata.robot import g1
+from holodata.core.errors import HoloError
+from holodata.core.robot import g1
 
 from .common import fail, print_json, stdout
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from holodata.errors import HoloError, atomic_write, writable_dir, writable_file
-from holodata.robot import g1
-from holodata.score import UNITS, ScoreConfig, Scorer
+from holodata.core.errors import HoloError, atomic_write, writable_dir, writable_file
+from holodata.core.robot import g1
+from holodata.score.scorer import UNITS, ScoreConfig, Scorer
 
 from .common import console, expand_inputs, fail, print_json, run_batch, stdout
 
@@ -79,8 +79,8 @@ def write_parquet(rows: list[dict], path: Path) -> Path:
 
 
 def write_histograms(rows: list[dict], config: ScoreConfig, folder: Path) -> list[Path]:
-    """One PNG per score across the set (`holodata.plots.histogram`), warn and reject thresholds drawn."""
-    from holodata.plots import histogram, save_png
+    """One PNG per score across the set (`holodata.render.plots.histogram`), warn and reject thresholds drawn."""
+    from holodata.render.plots import histogram, save_png
 
     thresholds = config.thresholds()
     names = [Path(r["file"]).stem for r in rows]

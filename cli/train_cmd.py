@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 
 from .common import console, fail, print_json
 

@@ -9,10 +9,10 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata import offscreen
-from holodata.errors import writable_file
-from holodata.holonpz import read_holomotion_npz
-from holodata.robot import g1
+from holodata.core.errors import writable_file
+from holodata.core.robot import g1
+from holodata.formats.holonpz import read_holomotion_npz
+from holodata.render import offscreen
 from holodata.validate import ValidateConfig, Validator
 
 from .common import console, expand_inputs, print_json, run_batch, stdout
@@ -53,7 +53,7 @@ def validate(
 def _render_all(files, reports, render: Path, seconds: float, spec) -> None:
     """A video of each clip that passed, once the checks are done; without a working OpenGL backend, one
     warning and no videos."""
-    from holodata.render import render_qpos
+    from holodata.render.video import render_qpos
 
     backend, why = offscreen.choose()
     if backend is None:

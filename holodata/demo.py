@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.npzio import save_npz
-from holodata.rotations import quat_from_axis, quat_mul, quat_to_rotvec
+from holodata.core.npzio import save_npz
+from holodata.core.rotations import quat_from_axis, quat_mul, quat_to_rotvec
 
 FPS = 30.0
 # SMPL body-joint indices (pose vector rows 1..21, root is row 0).
@@ -75,7 +75,7 @@ def _planted_root_path(body_pose: np.ndarray, stance_left: np.ndarray) -> np.nda
     The body moves forward by exactly as much as the stance foot moves backward relative to the pelvis,
     and the pelvis height puts the lowest foot joint on z = 0 (template skeleton, zero shape).
     """
-    from holodata.smpl import SMPL_JOINT_NAMES, TEMPLATE_HEIGHT_M, smpl_fk, template_rest_joints
+    from holodata.formats.smpl import SMPL_JOINT_NAMES, TEMPLATE_HEIGHT_M, smpl_fk, template_rest_joints
 
     rest = template_rest_joints(TEMPLATE_HEIGHT_M)
     T = body_pose.shape[0]

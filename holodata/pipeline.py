@@ -1,6 +1,6 @@
 """`holo run`: the staged, resumable pipeline import → retarget → validate → score → pack → catalog.
 
-Per clip, each stage writes one artifact under the run folder and a stamp beside it (`holodata.stamps`); a
+Per clip, each stage writes one artifact under the run folder and a stamp beside it (`holodata.core.stamps`); a
 stage is skipped when its stamp matches its inputs' sha256, its parameters and its code version. Clips run
 in worker processes; the database and the catalog are built at the end from the stamped artifacts, so a
 run killed at any point (even `kill -9`) is finished by running it again, with the same result.
@@ -24,15 +24,23 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from holodata.errors import HoloError, error_line, sha256_file, write_text_atomic
-from holodata.inputs import expand_inputs
-from holodata.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
-from holodata.tomlfile import read_toml
-from holodata.workers import run_jobs
+from holodata.core.config import read_toml
+from holodata.core.errors import HoloError, error_line, sha256_file, write_text_atomic
+from holodata.core.inputs import expand_inputs
+from holodata.core.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
+from holodata.core.workers import run_jobs
 
 ROBOT_SUFFIXES = (".csv", ".pkl")
 HUMAN_SUFFIXES = (".bvh",)
 INPUT_SUFFIXES = (".npz", ".csv", ".bvh", ".pkl")
+# The code each stage's output depends on: editing one of these modules redoes that stage.
+STAGE_CODE = {
+    "import": ("holodata.ingest.importer", "holodata.formats.smpl", "holodata.formats.bvh", "holodata.formats.human"),
+    "retarget": ("holodata.retarget", "holodata.formats.human", "holodata.core.contacts", "holodata.formats.motion"),
+    "convert": ("holodata.formats.peers",),
+    "validate": ("holodata.validate", "holodata.core.contacts"),
+    "score": ("holodata.score.scorer", "holodata.score.dynamics"),
+}
 
 
 @dataclass(frozen=True)
@@ -135,16 +143,16 @@ def clip_kind(path: Path) -> str:
         return "human"
     if suffix in ROBOT_SUFFIXES:
         return "robot"
-    from holodata.npzio import npz_keys
+    from holodata.core.npzio import npz_keys
 
     keys = set(npz_keys(path))
     return "robot" if keys & {"ref_dof_pos", "joint_pos"} else "human"
 
 
-def _stage(name: str, out: Path, params: dict, inputs: list[Path], modules: tuple[str, ...],
-           make: Callable[[Path], None], outcome: ClipOutcome) -> Path:
-    """Run `make(out)` unless `out` is fresh for these inputs, parameters and code; stamp it."""
-    key = StageKey(name, code_version(*modules), params, tuple(sha256_file(p) for p in inputs))
+def _stage(name: str, out: Path, params: dict, inputs: list[Path], make: Callable[[Path], None],
+           outcome: ClipOutcome) -> Path:
+    """Run `make(out)` unless `out` is fresh for these inputs, parameters and `STAGE_CODE[name]`; stamp it."""
+    key = StageKey(name, code_version(*STAGE_CODE[name]), params, tuple(sha256_file(p) for p in inputs))
     if not is_fresh(out, key):
         make(out)
         write_stamp(out, key)
@@ -163,27 +171,24 @@ def run_clip(job: ClipJob, config: PipelineConfig) -> ClipOutcome:
             human_npz = _stage("import", out / "human" / f"{job.clip_id}.npz",
                                {"format": job.source.format, "fps": config.import_fps,
                                 "body_model": job.source.body_model},
-                               [job.path], ("holodata.importer", "holodata.smpl", "holodata.bvh", "holodata.human"),
-                               lambda p: _import(job, config, p), outcome)
+                               [job.path], lambda p: _import(job, config, p), outcome)
             _stage("retarget", robot_npz, {"config": _file_digest(config.retarget_config), **_provenance(job)},
-                   [human_npz], ("holodata.retarget", "holodata.human", "holodata.contacts", "holodata.motion"),
-                   lambda p: _retarget(job, human_npz, config, p), outcome)
+                   [human_npz], lambda p: _retarget(job, human_npz, config, p), outcome)
         else:
             _stage("convert", robot_npz, {"format": job.source.format, **_provenance(job)}, [job.path],
-                   ("holodata.convert",), lambda p: _convert(job, p), outcome)
+                   lambda p: _convert(job, p), outcome)
         _stage("validate", out / "reports" / f"{job.clip_id}.validate.json", {"strict": config.strict_validate},
-               [robot_npz], ("holodata.validate", "holodata.contacts"), lambda p: _validate(robot_npz, config, p),
-               outcome)
+               [robot_npz], lambda p: _validate(robot_npz, config, p), outcome)
         _stage("score", out / "reports" / f"{job.clip_id}.score.json", {"config": _file_digest(config.score_config)},
-               [robot_npz], ("holodata.score", "holodata.dynamics"), lambda p: _score(robot_npz, config, p), outcome)
+               [robot_npz], lambda p: _score(robot_npz, config, p), outcome)
     except Exception as e:  # one bad clip must not stop the corpus
         outcome.ok, outcome.error = False, error_line(e)
     return outcome
 
 
 def _import(job: ClipJob, config: PipelineConfig, out: Path) -> None:
-    from holodata.human import save_human
-    from holodata.importer import import_file
+    from holodata.formats.human import save_human
+    from holodata.ingest.importer import import_file
 
     save_human(import_file(job.path, fmt=job.source.format, body_model=job.source.body_model,
                            fps=config.import_fps), out)
@@ -192,14 +197,14 @@ def _import(job: ClipJob, config: PipelineConfig, out: Path) -> None:
 def _provenance(job: ClipJob) -> dict[str, str]:
     """The source's dataset and licence, as every robot clip's metadata carries them: the database's
     per-clip source (the report's hybrid mix, eval's per-dataset tables) comes from there."""
-    from holodata.motiondb import LICENCE_KEY, SOURCE_KEY
+    from holodata.pack.motiondb import LICENCE_KEY, SOURCE_KEY
 
     return {SOURCE_KEY: job.source.dataset_name, LICENCE_KEY: job.source.licence}
 
 
 def _retarget(job: ClipJob, human_npz: Path, config: PipelineConfig, out: Path) -> None:
-    from holodata.holonpz import write_holomotion_npz
-    from holodata.human import load_human
+    from holodata.formats.holonpz import write_holomotion_npz
+    from holodata.formats.human import load_human
     from holodata.retarget import retarget
 
     motion = retarget(load_human(human_npz), config.retarget_config).motion
@@ -207,8 +212,8 @@ def _retarget(job: ClipJob, human_npz: Path, config: PipelineConfig, out: Path) 
 
 
 def _convert(job: ClipJob, out: Path) -> None:
-    from holodata.convert import convert_file
-    from holodata.holonpz import write_holomotion_npz
+    from holodata.formats.holonpz import write_holomotion_npz
+    from holodata.formats.peers import convert_file
 
     motion = convert_file(job.path, fmt=job.source.format)
     write_holomotion_npz(out, motion.replace(metadata={**motion.metadata, **_provenance(job)}))
@@ -234,7 +239,7 @@ def _validator(strict: bool):
 
 @functools.lru_cache(maxsize=2)
 def _scorer(score_config: str | None):
-    from holodata.score import ScoreConfig, Scorer
+    from holodata.score.scorer import ScoreConfig, Scorer
 
     return Scorer(config=ScoreConfig.from_toml(score_config) if score_config else ScoreConfig())
 
@@ -263,7 +268,7 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
     jobs = collect_jobs(config)
     if not jobs:
         raise HoloError(None, "the pipeline's sources hold no input files")
-    from holodata.robot import resolve_robot_xml
+    from holodata.core.robot import resolve_robot_xml
 
     resolve_robot_xml()  # a robot model that cannot be had fails the run once, not every clip
     config.out.mkdir(parents=True, exist_ok=True)
@@ -280,7 +285,7 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
     db = config.out / "db"
     shards: dict[str, tuple[str, str]] = {}
     if packable:
-        from holodata.pack import pack
+        from holodata.pack.writer import pack
 
         result = pack([config.out / "robot" / f"{c}.npz" for c in packable], db, shard_size=config.shard_size,
                       compression=config.compression, with_bodies=config.with_bodies, validate=False)
@@ -318,7 +323,7 @@ def write_run_catalog(outcomes: list[ClipOutcome], jobs: list[ClipJob], config: 
     `packed` maps clip id → (shard path, shard sha256) for the clips in the database. Hashes come from the
     stamps, so an interrupted-and-resumed run catalogues exactly what an uninterrupted one does.
     """
-    from holodata.catalog import clip_row, write_catalog
+    from holodata.catalog.clips import clip_row, write_catalog
 
     by_id = {j.clip_id: j for j in jobs}
     rows = []

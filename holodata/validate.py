@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.contacts import ContactChecker
-from holodata.errors import HoloError, HoloWarning
-from holodata.holonpz import read_holomotion_npz
-from holodata.motion import Kinematics, RobotMotion, compute_body_states
-from holodata.robot import RobotSpec, g1
+from holodata.core import rotations as rot
+from holodata.core.contacts import ContactChecker
+from holodata.core.errors import HoloError, HoloWarning
+from holodata.core.robot import RobotSpec, g1
+from holodata.formats.holonpz import read_holomotion_npz
+from holodata.formats.motion import Kinematics, RobotMotion, compute_body_states
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from holodata.robot import FOOT_BODIES, KEY_BODIES
+from holodata.core.robot import FOOT_BODIES, KEY_BODIES
 
 # Observation layout of the report's Table "Observation design": proprioception first
 # (gravity 3, angular velocity 3, joint pos 29, joint vel 29, last action 29 = 93), then the reference
@@ -56,7 +56,7 @@ class PolicyConfig:
     critic_hidden: tuple[int, ...] = (256, 256, 256, 256)
 
     # Auxiliary heads on the pre-MoE hidden state and their loss weights (report, "Auxiliary Losses").
-    # The G1's supervised bodies: contacts of the feet, positions of holodata.robot's key bodies.
+    # The G1's supervised bodies: contacts of the feet, positions of holodata.core.robot's key bodies.
     n_contact_bodies: int = len(FOOT_BODIES)
     n_key_bodies: int = len(KEY_BODIES)
     w_vel: float = 0.01

@@ -48,8 +48,8 @@ def example_inputs(policy: Policy, batch: int = 1, seed: int = 0) -> tuple[torch
 
 
 def robot_metadata() -> dict[str, str]:
-    """The G1 deployment constants from holodata.robot, as comma-separated strings."""
-    from holodata.robot import g1
+    """The G1 deployment constants from holodata.core.robot, as comma-separated strings."""
+    from holodata.core.robot import g1
 
     spec = g1()
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from holodata import rotations as rot
+from holodata.core import rotations as rot
 
 SUCCESS_HEIGHT_M = 0.25
 MM_PER_M = 1000.0

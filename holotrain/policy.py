@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 from holotrain.config import PolicyConfig
 from holotrain.kv_cache import KVCache
 from holotrain.moe import MoE, Routing, SwiGLU, dead_expert_loss

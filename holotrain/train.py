@@ -36,7 +36,7 @@ import tomllib
 import torch
 import torch.distributed as dist
 
-from holodata.errors import HoloError, atomic_write, write_text_atomic
+from holodata.core.errors import HoloError, atomic_write, write_text_atomic
 from holotrain import ppo
 from holotrain.config import PolicyConfig
 from holotrain.env import EnvConfig, RewardConfig, TrackingEnv
@@ -69,7 +69,7 @@ class TrainConfig:
     """Everything a run needs besides the database. `env.num_envs` is per process."""
 
     preset: str = "compact"
-    db: str = ""  # the motion database (a folder made by holodata.pack)
+    db: str = ""  # the motion database (a folder made by holodata.pack.writer)
     iterations: int = 1500
     seed: int = 0
     save_every: int = 50
@@ -232,7 +232,7 @@ class TrainingDiverged(HoloError):
 
 
 def open_source(db: str | os.PathLike):
-    from holodata.motiondb import MotionDB
+    from holodata.pack.motiondb import MotionDB
 
     return MotionDB(db)
 

@@ -21,7 +21,7 @@ if (SHARED / "menagerie").is_dir():
     # No internet here: mujoco-menagerie must use the local copy instead of downloading.
     os.environ.setdefault("MENAGERIE_ROOT", str(SHARED / "menagerie"))
 os.environ.setdefault("MUJOCO_GL", "egl")
-# Shard-verification results (holodata.integrity) go to a folder of this test session, not ~/.cache/holo.
+# Shard-verification results (holodata.pack.integrity) go to a folder of this test session, not ~/.cache/holo.
 if "HOLO_CACHE_DIR" not in os.environ:
     os.environ["HOLO_CACHE_DIR"] = tempfile.mkdtemp(prefix="holo-test-cache-")
     atexit.register(shutil.rmtree, os.environ["HOLO_CACHE_DIR"], ignore_errors=True)

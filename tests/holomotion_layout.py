@@ -8,7 +8,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from holodata.robot import g1
+from holodata.core.robot import g1
 
 
 def holomotion_db(root: Path, clips: dict[str, int]) -> None:

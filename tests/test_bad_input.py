@@ -7,8 +7,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.holonpz import motion_arrays, write_holomotion_npz
-from holodata.npzio import json_array, save_npz
+from holodata.core.npzio import json_array, save_npz
+from holodata.formats.holonpz import motion_arrays, write_holomotion_npz
 from tests.test_motion import spinning_motion
 
 runner = CliRunner()

@@ -4,10 +4,10 @@ detection, skeleton profiles, line-numbered errors, and physical sense on the re
 import numpy as np
 import pytest
 
-from holodata.bvh import detect_unit, euler_to_quat, load_bvh, parse_bvh
-from holodata.errors import HoloError
-from holodata.human import align_ground, bone_lengths
-from holodata.rotations import quat_apply, quat_to_matrix, quat_yaw
+from holodata.core.errors import HoloError
+from holodata.core.rotations import quat_apply, quat_to_matrix, quat_yaw
+from holodata.formats.bvh import detect_unit, euler_to_quat, load_bvh, parse_bvh
+from holodata.formats.human import align_ground, bone_lengths
 from tests.conftest import SHARED_DATA, requires_shared
 
 CMU = SHARED_DATA / "bvh" / "cmu_01_01.bvh"

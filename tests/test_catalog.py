@@ -9,9 +9,9 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.catalog import clip_row, config_hash, query, read_catalog, summarize, verify_catalog, write_catalog
-from holodata.errors import HoloError, sha256_file
-from holodata.sources import load_sources
+from holodata.catalog.clips import clip_row, config_hash, query, read_catalog, summarize, verify_catalog, write_catalog
+from holodata.catalog.sources import load_sources
+from holodata.core.errors import HoloError, sha256_file
 from tests.conftest import requires_shared
 
 runner = CliRunner()
@@ -127,7 +127,7 @@ def test_verify_names_missing_and_changed_artifacts(tmp_path):
 
 @requires_shared
 def test_verify_catches_one_flipped_byte_in_a_shard(tmp_path):
-    from holodata.pack import pack
+    from holodata.pack.writer import pack
     from tests.test_db import synthetic_npz
 
     clips = [synthetic_npz(tmp_path / f"c{i}.npz", 200, i) for i in range(3)]

@@ -17,16 +17,16 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata import rotations as rot
-from holodata.catalog import verify_database
-from holodata.convert import convert_file
-from holodata.errors import HoloError
-from holodata.holonpz import write_holomotion_npz
-from holodata.motion import compute_body_states
-from holodata.motiondb import MotionDB, read_manifest
-from holodata.npzio import json_array, load_npz, save_npz
-from holodata.pack import pack, parse_size
-from holodata.robot import g1
+from holodata.catalog.clips import verify_database
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError
+from holodata.core.npzio import json_array, load_npz, save_npz
+from holodata.core.robot import g1
+from holodata.formats.holonpz import write_holomotion_npz
+from holodata.formats.motion import compute_body_states
+from holodata.formats.peers import convert_file
+from holodata.pack.motiondb import MotionDB, read_manifest
+from holodata.pack.writer import pack, parse_size
 from tests.conftest import SHARED_DATA, requires_shared
 from tests.holomotion_layout import holomotion_db
 
@@ -305,7 +305,7 @@ def test_bad_databases_give_one_line_errors(tmp_path):
 
 _PACK_CHILD = """
 import sys
-from holodata.pack import pack
+from holodata.pack.writer import pack
 pack(sys.argv[2:], sys.argv[1], shard_size="512KB", with_bodies=True, validate=False)
 """
 

@@ -7,9 +7,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from holodata.convert import convert_file
-from holodata.errors import HoloError
-from holodata.robot import g1
+from holodata.core.errors import HoloError
+from holodata.core.robot import g1
+from holodata.formats.peers import convert_file
 from holotrain.env import EnvConfig, MotionListSource, TrackingEnv, WeightedSource
 from holotrain.env.config import RandomizationConfig, TerminationConfig
 from holotrain.env.terrain import HFIELD
@@ -199,9 +199,9 @@ def test_windows_at_another_rate_are_refused(walk):
 
 
 def test_a_packed_motiondb_plugs_in_as_the_reference_source(walk, tmp_path):
-    from holodata.holonpz import write_holomotion_npz
-    from holodata.motiondb import MotionDB
-    from holodata.pack import pack
+    from holodata.formats.holonpz import write_holomotion_npz
+    from holodata.pack.motiondb import MotionDB
+    from holodata.pack.writer import pack
 
     npz = [write_holomotion_npz(tmp_path / f"walk{i}.npz", walk.with_bodies()) for i in range(2)]
     pack(npz, tmp_path / "db", with_bodies=True)
@@ -222,8 +222,8 @@ def test_a_packed_motiondb_plugs_in_as_the_reference_source(walk, tmp_path):
 
 
 def test_pushes_add_world_frame_root_velocity():
-    from holodata import rotations as rot
-    from holodata.robot import build_sim_model
+    from holodata.core import rotations as rot
+    from holodata.core.robot import build_sim_model
     from holotrain.env.sim import BatchedSim
 
     spec = g1()
@@ -243,7 +243,7 @@ def test_pushes_add_world_frame_root_velocity():
 
 
 def test_terrain_model_keeps_the_sim_model_dynamics_and_bounds_its_heights():
-    from holodata.robot import build_sim_model
+    from holodata.core.robot import build_sim_model
     from holotrain.env.terrain import build_terrain_model, set_terrain
 
     spec = g1()

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 
-from holodata import rotations as rot
+from holodata.core import rotations as rot
 from holotrain.env import rewards as R
 from holotrain.env import terminations as T
 from holotrain.env.config import EnvConfig, ObservationConfig, RandomizationConfig, RewardConfig, TerminationConfig

@@ -13,13 +13,13 @@ import torch
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.catalog import clip_row, write_catalog
-from holodata.convert import convert_file
-from holodata.errors import HoloError
-from holodata.holonpz import motion_from_arrays, read_holomotion_npz, write_holomotion_npz
-from holodata.npzio import load_npz
-from holodata.pack import pack
-from holodata.robot import g1
+from holodata.catalog.clips import clip_row, write_catalog
+from holodata.core.errors import HoloError
+from holodata.core.npzio import load_npz
+from holodata.core.robot import g1
+from holodata.formats.holonpz import motion_from_arrays, read_holomotion_npz, write_holomotion_npz
+from holodata.formats.peers import convert_file
+from holodata.pack.writer import pack
 from holotrain.config import PolicyConfig
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, find_clips, suite_clips

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from holodata import rotations as rot
+from holodata.core import rotations as rot
 from holotrain import metrics as M
 
 # Four bodies, pelvis (body 0) at the origin, not coplanar (so Procrustes has a unique answer).

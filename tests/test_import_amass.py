@@ -6,11 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from holodata.errors import HoloError
-from holodata.human import bone_lengths
-from holodata.importer import import_file
-from holodata.rotations import quat_apply
-from holodata.smpl import (
+from holodata.core.errors import HoloError
+from holodata.core.rotations import quat_apply
+from holodata.formats.human import bone_lengths
+from holodata.formats.smpl import (
     SMPL_PARENTS,
     TEMPLATE_OFFSETS,
     find_body_model,
@@ -20,6 +19,7 @@ from holodata.smpl import (
     template_height,
     template_rest_joints,
 )
+from holodata.ingest.importer import import_file
 from tests.conftest import SHARED_DATA, requires_shared
 
 AMASS = SHARED_DATA / "amass"

@@ -7,7 +7,7 @@ import typer
 from typer.testing import CliRunner
 
 from cli import import_cmd
-from holodata.human import load_human
+from holodata.formats.human import load_human
 from tests.conftest import SHARED_DATA, requires_shared
 from tests.test_bvh import HUMANOID, HUMANOID_ENDS, bvh_text, humanoid_frames
 from tests.test_import_amass import amass_file

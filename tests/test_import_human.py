@@ -5,8 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from holodata.errors import HoloError
-from holodata.human import (
+from holodata.core.errors import HoloError
+from holodata.core.rotations import quat_angle_between, quat_from_axis, quat_mul, quat_to_rotvec, quat_yaw
+from holodata.formats.human import (
     SCHEMA_VERSION,
     HumanMotion,
     align_ground,
@@ -18,8 +19,7 @@ from holodata.human import (
     save_human,
     trim,
 )
-from holodata.rotations import quat_angle_between, quat_from_axis, quat_mul, quat_to_rotvec, quat_yaw
-from holodata.smpl import SMPL_JOINT_NAMES, SMPL_PARENTS, smpl_fk, template_rest_joints
+from holodata.formats.smpl import SMPL_JOINT_NAMES, SMPL_PARENTS, smpl_fk, template_rest_joints
 
 
 def walking_motion(T=120, fps=60.0, seed=0) -> HumanMotion:

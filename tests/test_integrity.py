@@ -14,11 +14,11 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata import integrity
-from holodata.errors import HoloError
-from holodata.motiondb import MotionDB, read_manifest
-from holodata.npzio import load_npz
-from holodata.pack import pack
+from holodata.core.errors import HoloError
+from holodata.core.npzio import load_npz
+from holodata.pack import integrity
+from holodata.pack.motiondb import MotionDB, read_manifest
+from holodata.pack.writer import pack
 from tests.holomotion_layout import holomotion_db
 from tests.test_db import synthetic_npz
 

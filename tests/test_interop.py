@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from holodata import rotations as rot
-from holodata.errors import HoloError
-from holodata.holonpz import write_holomotion_npz
-from holodata.motion import RobotMotion, compute_body_states
-from holodata.motiondb import MotionDB
-from holodata.pack import pack
-from holodata.robot import g1
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError
+from holodata.core.robot import g1
+from holodata.formats.holonpz import write_holomotion_npz
+from holodata.formats.motion import RobotMotion, compute_body_states
+from holodata.pack.motiondb import MotionDB
+from holodata.pack.writer import pack
 from tests.holomotion_layout import holomotion_db
 
 FPS = 50.0

@@ -10,9 +10,9 @@ import numpy as np
 from typer.testing import CliRunner
 
 from cli.app import app
+from holodata.core.npzio import json_array, save_npz
 from holodata.demo import write_demo_amass
-from holodata.holonpz import motion_arrays
-from holodata.npzio import json_array, save_npz
+from holodata.formats.holonpz import motion_arrays
 from tests.test_motion import spinning_motion
 
 REPO = Path(__file__).resolve().parents[1]

@@ -2,11 +2,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from holodata import rotations as rot
-from holodata.convert import convert_file
-from holodata.holonpz import read_holomotion_npz, write_holomotion_npz
-from holodata.motion import RobotMotion, compute_body_states, resample
-from holodata.robot import g1
+from holodata.core import rotations as rot
+from holodata.core.robot import g1
+from holodata.formats.holonpz import read_holomotion_npz, write_holomotion_npz
+from holodata.formats.motion import RobotMotion, compute_body_states, resample
+from holodata.formats.peers import convert_file
 from tests.conftest import SHARED_DATA, requires_shared
 
 CSVS = sorted((SHARED_DATA / "g1_csv").glob("*.csv"))

@@ -14,12 +14,12 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.errors import HoloError, write_text_atomic
-from holodata.holonpz import write_holomotion_npz
-from holodata.human import save_human, trim
-from holodata.importer import import_file
-from holodata.motion import RobotMotion
-from holodata.robot import g1
+from holodata.core.errors import HoloError, write_text_atomic
+from holodata.core.robot import g1
+from holodata.formats.holonpz import write_holomotion_npz
+from holodata.formats.human import save_human, trim
+from holodata.formats.motion import RobotMotion
+from holodata.ingest.importer import import_file
 from tests.conftest import SHARED_DATA, requires_shared, run_holo
 
 runner = CliRunner()

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from holodata.tomlfile import read_toml
+from holodata.core.config import read_toml
 
 REPO = Path(__file__).resolve().parents[1]
 FOLDERS = ("holodata", "holotrain", "cli", "catalogs")  # the folders that become installed packages

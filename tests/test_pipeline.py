@@ -61,7 +61,7 @@ def test_a_changed_stage_parameter_reruns_only_what_depends_on_it(tmp_path):
 
 def test_clips_in_the_database_carry_the_catalogs_source_and_licence_and_sample_by_source(tmp_path):
     from holodata.demo import write_demo_amass
-    from holodata.motiondb import MotionDB
+    from holodata.pack.motiondb import MotionDB
 
     toml = tmp_path / "corpus.toml"
     lines = ['out = "run"']

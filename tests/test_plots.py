@@ -20,7 +20,7 @@ def whole(ticks) -> bool:
 
 
 def test_many_distinct_values_get_bins_from_the_data_and_whole_number_counts():
-    from holodata.plots import histogram
+    from holodata.render.plots import histogram
 
     values = np.random.default_rng(0).gamma(3.0, 100.0, size=80)
     fig = histogram(values, [f"clip{i}" for i in range(80)], "jerk_max", "m/s³", [("warn", 2000.0)])
@@ -33,7 +33,7 @@ def test_many_distinct_values_get_bins_from_the_data_and_whole_number_counts():
 
 
 def test_a_few_clips_are_one_labelled_point_each():
-    from holodata.plots import histogram
+    from holodata.render.plots import histogram
 
     fig = histogram([0.3, float("nan"), 0.1, 0.2], ["b", "broken", "c", "a"], "skate_ratio",
                     "share of foot-frames")
@@ -44,7 +44,7 @@ def test_a_few_clips_are_one_labelled_point_each():
 
 
 def test_equal_values_get_an_axis_that_reaches_the_thresholds_and_counts_get_whole_ticks():
-    from holodata.plots import histogram
+    from holodata.render.plots import histogram
 
     fig = histogram([0.0] * 40, [f"c{i}" for i in range(40)], "torque_exceed_arms", "share of frames",
                     [("warn", 0.02), ("reject", 0.1)])
@@ -58,7 +58,7 @@ def test_equal_values_get_an_axis_that_reaches_the_thresholds_and_counts_get_who
 
 
 def test_a_bar_chart_of_an_all_zero_metric_has_a_readable_axis():
-    from holodata.plots import bar_chart
+    from holodata.render.plots import bar_chart
 
     colours = ["tab:blue", "tab:blue", "tab:orange"]
     ax = bar_chart(["walk", "run", "macro"], [0.0, 0.0, float("nan")], colours, "kinematic: MPKPE (mm)",

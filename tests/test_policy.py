@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 from holotrain.config import PolicyConfig
 from holotrain.moe import MoE, Routing, dead_expert_loss
 from holotrain.normalizer import Normalizer

@@ -11,7 +11,7 @@ import torch
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.robot import g1
+from holodata.core.robot import g1
 from holotrain.export import INPUTS, OUTPUTS, check_onnx, example_inputs, export_onnx
 from holotrain.policy import param_counts, save_policy
 from tests.test_policy import TINY, make_policy

@@ -10,9 +10,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from holodata.holonpz import write_holomotion_npz
-from holodata.pack import pack
-from holodata.render import render_qpos
+from holodata.formats.holonpz import write_holomotion_npz
+from holodata.pack.writer import pack
+from holodata.render.video import render_qpos
 from tests.conftest import run_holo
 from tests.test_outputs import standing_motion
 
@@ -29,7 +29,7 @@ def db(tmp_path_factory):
 
 
 def headless_backend_works() -> bool:
-    from holodata import offscreen
+    from holodata.render import offscreen
 
     return any(offscreen.probe(b) is None for b in offscreen.candidates({}))
 
@@ -40,7 +40,7 @@ def warnings_in(stderr: str) -> list[str]:
 
 
 def test_backends_are_tried_in_order_and_mujoco_gl_is_honoured():
-    from holodata import offscreen
+    from holodata.render import offscreen
 
     assert offscreen.candidates({}) == ("egl", "osmesa")
     assert offscreen.candidates({"DISPLAY": ":0"}) == ("glfw", "egl", "osmesa")

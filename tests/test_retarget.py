@@ -11,12 +11,13 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata import rotations as rot
-from holodata.contacts import ContactChecker
-from holodata.errors import HoloError
-from holodata.holonpz import read_holomotion_npz
-from holodata.human import HumanMotion, resample, save_human, trim
-from holodata.importer import import_file
+from holodata.core import rotations as rot
+from holodata.core.contacts import ContactChecker
+from holodata.core.errors import HoloError
+from holodata.core.robot import g1
+from holodata.formats.holonpz import read_holomotion_npz
+from holodata.formats.human import HumanMotion, resample, save_human, trim
+from holodata.ingest.importer import import_file
 from holodata.retarget import (
     CONFIG_DIR,
     ContactSettings,
@@ -33,7 +34,6 @@ from holodata.retarget import (
     retarget,
     retarget_file,
 )
-from holodata.robot import g1
 from holodata.validate import Validator
 from tests.conftest import SHARED_DATA, requires_shared
 

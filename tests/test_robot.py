@@ -2,8 +2,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from holodata.errors import HoloError
-from holodata.robot import G1_JOINT_NAMES, build_kinematic_model, build_sim_model, g1
+from holodata.core.errors import HoloError
+from holodata.core.robot import G1_JOINT_NAMES, build_kinematic_model, build_sim_model, g1
 
 # ANCHORS §2: kp, kd, effort, action scale per motor.
 TABLE = {

@@ -11,11 +11,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from holodata import rotations as rot
-from holodata.dynamics import InverseDynamics, generalized_trajectory, joint_groups
-from holodata.errors import HoloError
-from holodata.motion import RobotMotion
-from holodata.score import ROBOT_ONLY_SCORES, ScoreConfig, Scorer, decide, reason_names
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError
+from holodata.formats.motion import RobotMotion
+from holodata.score.dynamics import InverseDynamics, generalized_trajectory, joint_groups
+from holodata.score.scorer import ROBOT_ONLY_SCORES, ScoreConfig, Scorer, decide, reason_names
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "g1_csv"
 needs_data = pytest.mark.skipif(not (DATA / "walk1_subject1.csv").is_file(),
@@ -32,7 +32,7 @@ def walk():
     """The cleanest real clip at 50 fps (loaded once)."""
     if not (DATA / "walk1_subject1.csv").is_file():
         pytest.skip("../shared/data/g1_csv (real G1 clips) is not available")
-    from holodata.convert import convert_file
+    from holodata.formats.peers import convert_file
 
     return convert_file(DATA / "walk1_subject1.csv")
 
@@ -115,7 +115,7 @@ def test_teleport_is_root_speed(scorer, clean):
 def test_too_fast_exceeds_torque_limits(scorer):
     """A dance played 3× faster: arm accelerations ×9 need more than the 25 N·m of the arm motors.
     (The walk's light arm swing stays within them even at 6×.)"""
-    from holodata.convert import convert_file
+    from holodata.formats.peers import convert_file
 
     dance = convert_file(DATA / "dance1_subject2.csv")
     normal = scorer.score_motion(crop(dance, 1000, 150))
@@ -135,7 +135,7 @@ def test_flying_phase(scorer, clean):
 @needs_data
 @pytest.mark.parametrize("name", ["walk1_subject1", "dance1_subject2", "fallAndGetUp3_subject1"])
 def test_real_clips_are_not_rejected(scorer, name):
-    from holodata.convert import convert_file
+    from holodata.formats.peers import convert_file
 
     r = scorer.score_motion(convert_file(DATA / f"{name}.csv"))
     assert r.decision in ("accept", "warn"), r.reasons
@@ -144,7 +144,7 @@ def test_real_clips_are_not_rejected(scorer, name):
 
 def test_pinocchio_matches_mujoco_inverse_dynamics(scorer, clean):
     """Free-flyer conventions: pinocchio's RNEA equals MuJoCo's mj_inverse on a real moving frame."""
-    from holodata.robot import build_kinematic_model
+    from holodata.core.robot import build_kinematic_model
 
     dyn: InverseDynamics = scorer.dynamics
     q, v, a = generalized_trajectory(clean)
@@ -214,11 +214,11 @@ def test_a_file_with_nan_is_rejected_by_the_cli_not_an_error(tmp_path):
     from typer.testing import CliRunner
 
     from cli.app import app
+    from holodata.core.npzio import load_npz, save_npz
     from holodata.demo import write_demo_amass
-    from holodata.holonpz import write_holomotion_npz
-    from holodata.human import save_human
-    from holodata.importer import import_file
-    from holodata.npzio import load_npz, save_npz
+    from holodata.formats.holonpz import write_holomotion_npz
+    from holodata.formats.human import save_human
+    from holodata.ingest.importer import import_file
     from tests.test_motion import spinning_motion
 
     write_holomotion_npz(tmp_path / "robot.npz", spinning_motion(T=60))
@@ -263,7 +263,7 @@ def test_cli_batch_continues_past_a_bad_file(tmp_path, clean):
     from typer.testing import CliRunner
 
     from cli.app import app
-    from holodata.holonpz import write_holomotion_npz
+    from holodata.formats.holonpz import write_holomotion_npz
 
     write_holomotion_npz(tmp_path / "good.npz", crop(clean, 0, 150))
     (tmp_path / "broken.npz").write_bytes(b"not a zip")
@@ -331,8 +331,8 @@ def test_jerk_is_measured_at_the_peers_rate(scorer, clean):
 
 def test_robot_pass_agrees_with_contact_checker_and_fk(scorer, clean):
     """The fused FK + collision loop gives what `ContactChecker.scan` and `Kinematics` give separately."""
-    from holodata.contacts import ContactChecker
-    from holodata.motion import Kinematics
+    from holodata.core.contacts import ContactChecker
+    from holodata.formats.motion import Kinematics
 
     root = clean.root_pos_w.copy()
     root[:, 2] -= 0.1 * bump(len(root), 50, 100)  # some frames through the floor

@@ -6,10 +6,10 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.holonpz import motion_arrays, write_holomotion_npz
-from holodata.motion import RobotMotion
-from holodata.npzio import json_array, load_npz, save_npz
-from holodata.robot import g1
+from holodata.core.npzio import json_array, load_npz, save_npz
+from holodata.core.robot import g1
+from holodata.formats.holonpz import motion_arrays, write_holomotion_npz
+from holodata.formats.motion import RobotMotion
 from holodata.validate import Validator
 from tests.conftest import SHARED_DATA, requires_shared
 from tests.test_motion import spinning_motion

@@ -11,15 +11,15 @@ from pathlib import Path
 
 import pytest
 
-from holodata.errors import one_line_warning
-from holodata.workers import run_jobs
+from holodata.core.errors import one_line_warning
+from holodata.core.workers import run_jobs
 
 REPO = Path(__file__).resolve().parents[1]
 
 # A parent that starts a real pool of two workers which each write their pid and then hold on forever.
 PARENT = """
 import os, sys, time
-from holodata.workers import run_jobs
+from holodata.core.workers import run_jobs
 
 def hold(path):
     open(path + ".tmp", "w").write(str(os.getpid()))

@@ -28,7 +28,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from holodata.errors import HoloError, atomic_write, sha256_file
+from holodata.core.errors import HoloError, atomic_write, sha256_file
 
 CATALOG_VERSION = "1"
 # Decisions that keep a clip in the training set (holo score's "warn" clips are usable).
@@ -392,13 +392,13 @@ def verify_catalog(path: str | os.PathLike, progress=None) -> tuple[int, list[Ar
 def verify_database(db_dir: str | os.PathLike, progress=None) \
         -> tuple[int, list[ArtifactProblem], tuple[str, ...]]:
     """Check every shard of a motion database against the size and sha256 its manifest records, or else the
-    checksum sidecar `holo catalog verify --record` wrote (`holodata.integrity`).
+    checksum sidecar `holo catalog verify --record` wrote (`holodata.pack.integrity`).
 
     Returns (number of shards hashed, problems, shards with no sha256 recorded anywhere: those of a database
     from HoloMotion's own packer, checked for presence only).
     """
-    from holodata.integrity import recorded_shards
-    from holodata.motiondb import read_manifest
+    from holodata.pack.integrity import recorded_shards
+    from holodata.pack.motiondb import read_manifest
 
     db_dir = Path(db_dir)
     manifest = read_manifest(db_dir)

@@ -12,8 +12,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from holodata.errors import HoloError
-from holodata.tomlfile import read_toml
+from holodata.core.config import read_toml
+from holodata.core.errors import HoloError
 
 CATALOGS_ENV = "HOLO_CATALOGS"
 CATALOGS_PACKAGE = "holo_catalogs"  # how pyproject.toml installs catalogs/

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 
 try:
     import tomllib

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from holodata.robot import RobotSpec, build_kinematic_model, g1
+from holodata.core.robot import RobotSpec, build_kinematic_model, g1
 
 # Robot–robot contacts shallower than this are convex-hull artefacts of touching links, not collisions.
 SELF_COLLISION_DEPTH_M = 0.005

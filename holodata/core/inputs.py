@@ -6,7 +6,7 @@ import glob
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 
 
 def expand_inputs(items: Sequence[str], suffixes: Iterable[str]) -> list[Path]:

@@ -15,7 +15,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 
 ROBOT_XML_ENV = "HOLO_ROBOT_XML"
 # What a user without internet (or without the package's download) can do instead.

@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import TypeVar
 
-from holodata.errors import error_line
+from holodata.core.errors import error_line
 
 T = TypeVar("T")
 R = TypeVar("R")

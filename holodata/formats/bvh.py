@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.errors import HoloError, sha256_file
-from holodata.human import (
+from holodata.core.errors import HoloError, sha256_file
+from holodata.core.rotations import matrix_to_quat, quat_conj
+from holodata.formats.human import (
     CMU_UNIT_M,
     HumanMotion,
     detect_skeleton,
@@ -29,7 +30,6 @@ from holodata.human import (
     quat_left_matrix,
     quat_right_matrix,
 )
-from holodata.rotations import matrix_to_quat, quat_conj
 
 _CHANNELS = {f"{a}{k}": (a.lower(), k) for a in "XYZ" for k in ("position", "rotation")}
 # Units a BVH file is commonly written in, metres per unit.

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.errors import HoloError, HoloWarning
-from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, RobotMotion
-from holodata.npzio import json_array, load_npz, read_json_array, save_npz
-from holodata.robot import RobotSpec, g1
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError, HoloWarning
+from holodata.core.npzio import json_array, load_npz, read_json_array, save_npz
+from holodata.core.robot import RobotSpec, g1
+from holodata.formats.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, RobotMotion
 
 REF_KEYS = (
     "ref_dof_pos",

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.errors import HoloError
-from holodata.npzio import json_array, load_npz, read_json_array, save_npz
-from holodata.rotations import quat_apply, quat_from_axis, quat_mul, quat_slerp, quat_yaw
+from holodata.core.errors import HoloError
+from holodata.core.npzio import json_array, load_npz, read_json_array, save_npz
+from holodata.core.rotations import quat_apply, quat_from_axis, quat_mul, quat_slerp, quat_yaw
 
 SCHEMA_VERSION = 1
 

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.errors import HoloError
-from holodata.robot import RobotSpec, build_kinematic_model, g1
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError
+from holodata.core.robot import RobotSpec, build_kinematic_model, g1
 
 DEFAULT_FPS = 50.0
 # How body angular velocities are derived (`rotations.ANG_VEL_CONVENTIONS`). The default is HoloMotion's

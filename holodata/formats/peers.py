@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.errors import HoloError, sha256_file
-from holodata.holonpz import checked_unit_quat
-from holodata.motion import DEFAULT_FPS, RobotMotion, resample
-from holodata.npzio import load_npz, npz_keys
-from holodata.robot import G1_JOINT_NAMES, RobotSpec, g1
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError, sha256_file
+from holodata.core.npzio import load_npz, npz_keys
+from holodata.core.robot import G1_JOINT_NAMES, RobotSpec, g1
+from holodata.formats.holonpz import checked_unit_quat
+from holodata.formats.motion import DEFAULT_FPS, RobotMotion, resample
 
 UNITREE_CSV_FPS = 30.0
 UNITREE_CSV_COLUMNS = 36
@@ -124,7 +124,7 @@ def read_gmr_pickle(path: Path, spec: RobotSpec, trust_pickle: bool = False) -> 
 def convert_file(path: str | os.PathLike, fmt: str = "auto", fps: float = DEFAULT_FPS,
                  spec: RobotSpec | None = None, trust_pickle: bool = False) -> RobotMotion:
     """Read any supported robot-motion file and resample it to `fps`, with provenance metadata."""
-    from holodata.holonpz import read_holomotion_npz
+    from holodata.formats.holonpz import read_holomotion_npz
 
     spec = spec or g1()
     path = Path(path)

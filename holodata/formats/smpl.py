@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.errors import HoloError, sha256_file
-from holodata.human import HumanMotion, forward_kinematics, quat_right_matrix
-from holodata.rotations import matrix_to_quat, quat_conj, quat_from_rotvec
+from holodata.core.errors import HoloError, sha256_file
+from holodata.core.rotations import matrix_to_quat, quat_conj, quat_from_rotvec
+from holodata.formats.human import HumanMotion, forward_kinematics, quat_right_matrix
 
 SMPL_JOINT_NAMES: tuple[str, ...] = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",

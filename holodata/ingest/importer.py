@@ -8,9 +8,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from holodata.bvh import load_bvh
-from holodata.errors import HoloError
-from holodata.human import (
+from holodata.core.errors import HoloError
+from holodata.formats.bvh import load_bvh
+from holodata.formats.human import (
     HumanMotion,
     align_ground,
     is_human_npz,
@@ -19,7 +19,7 @@ from holodata.human import (
     resample,
     trim,
 )
-from holodata.smpl import load_amass
+from holodata.formats.smpl import load_amass
 
 FORMATS = ("auto", "amass", "bvh", "human")
 SUFFIXES = (".npz", ".bvh")

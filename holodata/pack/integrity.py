@@ -24,7 +24,7 @@ import os
 import time
 from pathlib import Path
 
-from holodata.errors import HoloError, sha256_file, write_text_atomic
+from holodata.core.errors import HoloError, sha256_file, write_text_atomic
 
 CACHE_ENV = "HOLO_CACHE_DIR"
 CACHE_FILE = "verified_shards.json"
@@ -108,7 +108,7 @@ def recorded_shards(db_dir: str | os.PathLike, manifest: dict) -> tuple[dict[str
 def record_checksums(db_dir: str | os.PathLike, progress=None) -> tuple[Path, int]:
     """Hash every shard whose sha256 the manifest lacks (a HoloMotion-packed database) into the sidecar; the
     database's own files are not touched. Returns (sidecar path, shards hashed)."""
-    from holodata.motiondb import read_manifest
+    from holodata.pack.motiondb import read_manifest
 
     db_dir = Path(db_dir)
     manifest = read_manifest(db_dir)

@@ -7,7 +7,7 @@ A database is a folder with `manifest.json` and `shards/holomotion_NNN.h5` in Ho
 (`ref_dof_vel`, `ref_global_translation`, ...). The manifest is authoritative, as in HoloMotion's loader,
 so a database built by either tool opens in the other.
 
-Opening a database checks every shard against the sha256 its manifest records (`holodata.integrity`: hashed
+Opening a database checks every shard against the sha256 its manifest records (`holodata.pack.integrity`: hashed
 once per file state, so a re-open is cheap) and refuses a damaged one. `MotionDB` opens shards read-only with
 HoloMotion's flags (`open_shard`) and lazily, keeps a few handles per process (reopened after a fork, so it is
 safe in data-loader workers) and bounds HDF5's chunk cache per handle. Everything it returns is w x y z.
@@ -25,11 +25,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.errors import HoloError
-from holodata.integrity import MANIFEST, verify_shards
-from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, Kinematics, RobotMotion, checked_ang_vel
-from holodata.robot import RobotSpec, g1
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError
+from holodata.core.robot import RobotSpec, g1
+from holodata.formats.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, BodyStates, Kinematics, RobotMotion, checked_ang_vel
+from holodata.pack.integrity import MANIFEST, verify_shards
 
 SHARD_DIR = "shards"
 SHARD_NAME = "holomotion_{:03d}.h5"

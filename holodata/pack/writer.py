@@ -1,4 +1,4 @@
-"""`pack`: HoloMotion NPZ clips → a sharded HDF5 motion database (layout in `holodata.motiondb`).
+"""`pack`: HoloMotion NPZ clips → a sharded HDF5 motion database (layout in `holodata.pack.motiondb`).
 
 Interrupting a pack never damages the database that was there before, and rerunning finishes the job:
 
@@ -32,12 +32,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.errors import HoloError, atomic_write, make_dir, sha256_file, write_error, write_text_atomic
-from holodata.holonpz import read_holomotion_npz
-from holodata.integrity import SIDECAR, corruption_error, shard_problems
-from holodata.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, checked_ang_vel
-from holodata.motiondb import (
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError, atomic_write, make_dir, sha256_file, write_error, write_text_atomic
+from holodata.core.npzio import load_npz, read_json_array
+from holodata.core.robot import RobotSpec, g1
+from holodata.formats.holonpz import read_holomotion_npz
+from holodata.formats.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, checked_ang_vel
+from holodata.pack.integrity import SIDECAR, corruption_error, shard_problems
+from holodata.pack.motiondb import (
     BODY_ARRAYS,
     CHUNK_FRAMES,
     MANIFEST,
@@ -49,8 +51,6 @@ from holodata.motiondb import (
     open_shard,
     read_manifest,
 )
-from holodata.npzio import load_npz, read_json_array
-from holodata.robot import RobotSpec, g1
 
 COMPRESSIONS = ("lzf", "gzip", "none")
 DEFAULT_SHARD_BYTES = 1 << 30

@@ -15,7 +15,7 @@ import os
 import subprocess
 import sys
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 
 BACKENDS = ("glfw", "egl", "osmesa")
 _ALIASES = {"": None, "enable": "glfw", "enabled": "glfw", "on": "glfw", "true": "glfw", "1": "glfw"}

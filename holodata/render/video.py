@@ -1,7 +1,7 @@
 """Offscreen MP4 rendering of robot clips: a lit checker floor, a camera that follows the pelvis, and an
 optional reference drawn as a translucent ghost (MuJoCo's renderer; ffmpeg from the imageio-ffmpeg wheel).
 
-The OpenGL backend is the one `holodata.offscreen` finds working here (EGL or OSMesa without a display).
+The OpenGL backend is the one `holodata.render.offscreen` finds working here (EGL or OSMesa without a display).
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from holodata import offscreen
-from holodata.errors import HoloError, atomic_write
-from holodata.robot import RobotSpec, g1
+from holodata.core.errors import HoloError, atomic_write
+from holodata.core.robot import RobotSpec, g1
+from holodata.render import offscreen
 
 # Floor squares of 0.5 m (one checker texture, 2x2 squares, per metre), light enough to see feet and shadows.
 FLOOR_RGB = ((0.82, 0.84, 0.86), (0.62, 0.65, 0.70))

@@ -16,7 +16,7 @@ Pipeline of one clip (every frame 50 fps, world frame Z-up, m, rad, quaternions 
 4. `retarget_report`: key-body error against the scaled human targets, foot-contact error, joint-limit
    violations, floor penetration, self-collision, jerk.
 
-Mapping configurations are data (`holodata/configs/retarget_<skeleton>.toml`), loaded by `load_config`.
+Mapping configurations are data (`holodata/retarget/configs/retarget_<skeleton>.toml`), loaded by `load_config`.
 """
 
 from __future__ import annotations
@@ -33,14 +33,14 @@ import mink
 import mujoco
 import numpy as np
 
-from holodata import rotations as rot
-from holodata import stamps
-from holodata.contacts import ContactChecker
-from holodata.errors import HoloError, sha256_file
-from holodata.human import HumanMotion, resample
-from holodata.motion import DEFAULT_FPS, RobotMotion
-from holodata.robot import RobotSpec, build_kinematic_model, g1
-from holodata.tomlfile import read_toml
+from holodata.core import rotations as rot
+from holodata.core import stamps
+from holodata.core.config import read_toml
+from holodata.core.contacts import ContactChecker
+from holodata.core.errors import HoloError, sha256_file
+from holodata.core.robot import RobotSpec, build_kinematic_model, g1
+from holodata.formats.human import HumanMotion, resample
+from holodata.formats.motion import DEFAULT_FPS, RobotMotion
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 ANCHORS = ("root", "rigid", "bone")
@@ -948,7 +948,8 @@ def retarget_report(rt: Retargeter, qpos: np.ndarray, scaled: Targets, planted: 
 
 
 # The modules a retargeted clip depends on besides its input file and its config.
-_CODE_MODULES = ("holodata.retarget", "holodata.importer", "holodata.human", "holodata.smpl", "holodata.bvh")
+_CODE_MODULES = ("holodata.retarget", "holodata.ingest.importer", "holodata.formats.human", "holodata.formats.smpl",
+                 "holodata.formats.bvh")
 
 
 def code_version() -> str:
@@ -1076,8 +1077,8 @@ def retarget_file(src: str | Path, out_dir: str | Path, config: str | Path | Non
     code version is kept and reported as skipped. Bad input raises `HoloError` and writes
     nothing.
     """
-    from holodata.holonpz import write_holomotion_npz
-    from holodata.importer import import_file
+    from holodata.formats.holonpz import write_holomotion_npz
+    from holodata.ingest.importer import import_file
 
     src, out = Path(src), Path(out_dir) / f"{Path(src).stem}.npz"
     start = time.perf_counter()

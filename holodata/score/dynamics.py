@@ -40,10 +40,10 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from holodata import rotations as rot
-from holodata.errors import HoloError
-from holodata.motion import RobotMotion
-from holodata.robot import RobotSpec, build_kinematic_model, g1
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError
+from holodata.core.robot import RobotSpec, build_kinematic_model, g1
+from holodata.formats.motion import RobotMotion
 
 GRAVITY = 9.81
 

@@ -3,7 +3,7 @@
 Kinematic scores follow the peers' filters (ANCHORS §5): HoloMotion's (root speed, root angular speed,
 root height drift, jerk) and ProtoMotions' (body below the floor, body and joint speed, floating), plus
 foot skating, joint limits, collision-geom penetration and self-collision. Physical scores come from
-inverse dynamics (`holodata.dynamics`): joint torques against the effort limits per joint group, and
+inverse dynamics (`holodata.score.dynamics`): joint torques against the effort limits per joint group, and
 frames that need a pulling floor, a wrench in flight, friction beyond the cone or a centre of pressure
 outside the feet.
 
@@ -13,7 +13,7 @@ composite is the geometric mean over thresholded scores of max(0, 1 − (value /
 far from every limit, 0 as soon as one limit is reached.
 
 Robot clips (`RobotMotion`) get every score. Human clips (anything with `joint_pos_w` (T, J, 3) and
-`joint_quat_w` (T, J, 4), such as `holodata.human.HumanMotion`) get the kinematic ones computed on joint
+`joint_quat_w` (T, J, 4), such as `holodata.formats.human.HumanMotion`) get the kinematic ones computed on joint
 centres; the robot-only scores are NaN there and not checked.
 """
 
@@ -27,13 +27,13 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.contacts import ContactChecker
-from holodata.dynamics import JOINT_GROUPS, InverseDynamics, Support, joint_groups
-from holodata.errors import HoloError
-from holodata.motion import RobotMotion, interp_frames, resample_times
-from holodata.robot import RobotSpec, g1
-from holodata.tomlfile import read_toml
+from holodata.core import rotations as rot
+from holodata.core.config import read_toml
+from holodata.core.contacts import ContactChecker
+from holodata.core.errors import HoloError
+from holodata.core.robot import RobotSpec, g1
+from holodata.formats.motion import RobotMotion, interp_frames, resample_times
+from holodata.score.dynamics import JOINT_GROUPS, InverseDynamics, Support, joint_groups
 
 DECISIONS = ("accept", "warn", "reject")
 
@@ -364,8 +364,8 @@ class Scorer:
         """Load a HoloMotion NPZ (robot) or a HumanMotion NPZ (it has `joint_pos_w`) and score it. A clip with
         NaN or Inf in its motion is rejected (reason `finite`, naming the array and frame); a file that cannot
         be read raises `HoloError`."""
-        from holodata.holonpz import motion_from_arrays
-        from holodata.npzio import load_npz
+        from holodata.core.npzio import load_npz
+        from holodata.formats.holonpz import motion_from_arrays
 
         path = Path(path)
         arrays = load_npz(path)
@@ -376,7 +376,7 @@ class Scorer:
                                  reasons=(f"finite: '{name}' has NaN or Inf (first at frame {first})",),
                                  scores={"finite": 0.0, "frames": float(a.shape[0])})
         if "joint_pos_w" in arrays:
-            from holodata.human import load_human
+            from holodata.formats.human import load_human
 
             motion = load_human(path)
         else:

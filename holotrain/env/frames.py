@@ -1,6 +1,6 @@
 """Frame transforms used every control step, written out component-wise for speed.
 
-`holodata.rotations.quat_apply` goes through `np.cross`, whose axis handling costs more than the arithmetic
+`holodata.core.rotations.quat_apply` goes through `np.cross`, whose axis handling costs more than the arithmetic
 at the environment's small batch shapes (a fifth of a 32-environment step in a profile); these do the same
 maths on the w x y z components directly. Shapes broadcast over leading axes.
 """
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from holodata import rotations as rot
+from holodata.core import rotations as rot
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

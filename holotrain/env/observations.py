@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from holodata import rotations as rot
+from holodata.core import rotations as rot
 from holotrain.env.config import ObservationConfig
 from holotrain.env.frames import heading_rot6d, heading_to_local, projected_gravity, rot6d, to_local
 from holotrain.env.reference import ReferenceFrame, ReferenceWindows

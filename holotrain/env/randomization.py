@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from holodata import rotations as rot
+from holodata.core import rotations as rot
 from holotrain.env.config import RandomizationConfig
 
 

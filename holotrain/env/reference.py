@@ -16,9 +16,9 @@ from typing import Protocol
 
 import numpy as np
 
-from holodata.errors import HoloError
-from holodata.motion import RobotMotion
-from holodata.robot import RobotSpec
+from holodata.core.errors import HoloError
+from holodata.core.robot import RobotSpec
+from holodata.formats.motion import RobotMotion
 
 WINDOW_KEYS = ("dof_pos", "dof_vel", "root_pos_w", "root_quat_w", "body_pos_w", "body_quat_w",
                "body_lin_vel_w", "body_ang_vel_w")

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from holodata import rotations as rot
+from holodata.core import rotations as rot
 from holotrain.env.config import RewardConfig
 from holotrain.env.frames import rotate, to_local
 from holotrain.env.reference import ReferenceFrame

@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from holodata.robot import RobotSpec, sim_spec
+from holodata.core.robot import RobotSpec, sim_spec
 
 HFIELD = "terrain"
 BASE_PLANE = "floor"

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from holodata.errors import HoloError
-from holodata.robot import FIVE_POINT_BODIES, PELVIS, TERMINATION_BODIES, TORSO, RobotSpec, build_sim_model, g1
+from holodata.core.errors import HoloError
+from holodata.core.robot import FIVE_POINT_BODIES, PELVIS, TERMINATION_BODIES, TORSO, RobotSpec, build_sim_model, g1
 from holotrain.env import randomization as dr
 from holotrain.env.config import EnvConfig
 from holotrain.env.frames import to_local

@@ -12,11 +12,11 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from holodata.errors import HoloError
-from holodata.motion import DEFAULT_FPS, RobotMotion, resample
-from holodata.motiondb import MANIFEST, SOURCE_KEY, MotionDB
-from holodata.npzio import load_npz, read_json_array
-from holodata.robot import RobotSpec
+from holodata.core.errors import HoloError
+from holodata.core.npzio import load_npz, read_json_array
+from holodata.core.robot import RobotSpec
+from holodata.formats.motion import DEFAULT_FPS, RobotMotion, resample
+from holodata.pack.motiondb import MANIFEST, SOURCE_KEY, MotionDB
 
 CATALOG_FILE = "catalog.parquet"
 
@@ -98,7 +98,7 @@ def suite_clips(suite: str, motions: str | os.PathLike | None = None,
     clips (a database or NPZ, e.g. `holo run`'s output for it). With `motions`, its clips whose dataset is a
     source of the suite (by id or name, any case) are taken. A source without clips is reported missing.
     """
-    from holodata.sources import load_sources
+    from holodata.catalog.sources import load_sources
 
     sources = [s for s in load_sources(catalog_dir).values() if s.suite == suite]
     if not sources:
@@ -135,7 +135,7 @@ def _open_db(path: Path, spec: RobotSpec) -> MotionDB:
 
 def load_clip(clip: EvalClip, spec: RobotSpec, fps: float = DEFAULT_FPS) -> RobotMotion:
     """The clip at the control rate with its body states (FK when the file does not store them)."""
-    from holodata.holonpz import read_holomotion_npz
+    from holodata.formats.holonpz import read_holomotion_npz
 
     if clip.key is not None:
         motion = _open_db(clip.path, spec).clip(clip.key)

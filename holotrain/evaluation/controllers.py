@@ -13,8 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
-from holodata.errors import HoloError
-from holodata.motion import RobotMotion
+from holodata.core.errors import HoloError
+from holodata.formats.motion import RobotMotion
 
 PD_REPLAY = "pd-replay"
 KINEMATIC = "kinematic"

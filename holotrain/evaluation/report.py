@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from holodata.errors import atomic_write
+from holodata.core.errors import atomic_write
 
 MACRO = "macro"
 # Per-clip columns, in order; failure_frame is null for a successful clip.
@@ -103,7 +103,7 @@ def write_table(table: pa.Table, out_dir: str | os.PathLike, stem: str) -> tuple
 
 def plot_metrics(datasets: list[dict], out_dir: str | os.PathLike, title: str) -> list[Path]:
     """One bar chart PNG per metric: a bar per dataset and the macro-average in its own colour."""
-    from holodata.plots import bar_chart, save_png
+    from holodata.render.plots import bar_chart, save_png
 
     names = [d["dataset"] for d in datasets]
     colours = ["tab:orange" if n == MACRO else "tab:blue" for n in names]

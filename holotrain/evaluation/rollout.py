@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from holodata.errors import HoloError
-from holodata.motion import RobotMotion
-from holodata.robot import RobotSpec
+from holodata.core.errors import HoloError
+from holodata.core.robot import RobotSpec
+from holodata.formats.motion import RobotMotion
 from holotrain.env import EnvConfig, MotionListSource, ObservationConfig, TerminationConfig, TrackingEnv
 from holotrain.evaluation.controllers import Controller
 from holotrain.metrics import SUCCESS_HEIGHT_M

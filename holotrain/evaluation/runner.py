@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata import offscreen
-from holodata.errors import HoloError, write_text_atomic
-from holodata.holonpz import motion_arrays, write_holomotion_npz
-from holodata.robot import RobotSpec, g1
-from holodata.workers import run_jobs
+from holodata.core.errors import HoloError, write_text_atomic
+from holodata.core.robot import RobotSpec, g1
+from holodata.core.workers import run_jobs
+from holodata.formats.holonpz import motion_arrays, write_holomotion_npz
+from holodata.render import offscreen
 from holotrain import metrics as M
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, load_clip
@@ -176,7 +176,7 @@ def _evaluate_job(job: tuple[EvalClip, EvalSettings, str]) -> tuple[dict, Video 
 
 
 def _render_video(job: tuple[Path, Video, str, str | None]) -> None:
-    from holodata.render import render_qpos
+    from holodata.render.video import render_qpos
 
     path, video, backend, robot_xml = job
     render_qpos(video.robot_qpos, video.fps, path, g1(robot_xml), ghost_qpos=video.ref_qpos, backend=backend)
