@@ -12,7 +12,8 @@ from rich.table import Table
 
 from holodata.catalog.clips import query, query_sql, read_catalog, summarize, verify_catalog, verify_database
 from holodata.catalog.sources import default_catalog_dir, load_sources
-from holodata.core.errors import HoloError, atomic_write
+from holodata.core.errors import HoloError
+from holodata.core.files import atomic_write
 from holodata.pack.integrity import record_checksums
 from holodata.pack.motiondb import MANIFEST, MotionDB
 

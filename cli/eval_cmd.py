@@ -11,7 +11,8 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata.core.errors import HoloError, writable_dir
+from holodata.core.errors import HoloError
+from holodata.core.files import writable_dir
 
 from .common import console, fail, print_json, progress, stdout
 

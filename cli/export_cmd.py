@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from holodata.core.errors import HoloError, atomic_write
+from holodata.core.errors import HoloError
+from holodata.core.files import atomic_write
 
 from .common import console, fail, print_json, stdout
 

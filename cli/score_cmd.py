@@ -8,7 +8,8 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from holodata.core.errors import HoloError, atomic_write, writable_dir, writable_file
+from holodata.core.errors import HoloError
+from holodata.core.files import atomic_write, writable_dir, writable_file
 from holodata.core.robot import g1
 from holodata.score.scorer import UNITS, ScoreConfig, Scorer
 

@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata.core.errors import writable_file
+from holodata.core.files import writable_file
 from holodata.core.robot import g1
 from holodata.formats.holonpz import read_holomotion_npz
 from holodata.render import offscreen

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from holodata.core.config import read_toml
-from holodata.core.errors import HoloError, error_line, sha256_file, write_text_atomic
+from holodata.core.errors import HoloError, error_line
+from holodata.core.files import sha256_file, write_text_atomic
 from holodata.core.inputs import expand_inputs
 from holodata.core.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
 from holodata.core.workers import run_jobs

@@ -36,7 +36,8 @@ import tomllib
 import torch
 import torch.distributed as dist
 
-from holodata.core.errors import HoloError, atomic_write, write_text_atomic
+from holodata.core.errors import HoloError
+from holodata.core.files import atomic_write, write_text_atomic
 from holotrain import ppo
 from holotrain.config import PolicyConfig
 from holotrain.env import EnvConfig, RewardConfig, TrackingEnv

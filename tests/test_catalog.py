@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 from cli.app import app
 from holodata.catalog.clips import clip_row, config_hash, query, read_catalog, summarize, verify_catalog, write_catalog
 from holodata.catalog.sources import load_sources
-from holodata.core.errors import HoloError, sha256_file
+from holodata.core.errors import HoloError
+from holodata.core.files import sha256_file
 from tests.conftest import requires_shared
 
 runner = CliRunner()

@@ -14,7 +14,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.core.errors import HoloError, write_text_atomic
+from holodata.core.errors import HoloError
+from holodata.core.files import write_text_atomic
 from holodata.core.robot import g1
 from holodata.formats.holonpz import write_holomotion_npz
 from holodata.formats.human import save_human, trim

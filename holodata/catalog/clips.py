@@ -28,7 +28,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from holodata.core.errors import HoloError, atomic_write, sha256_file
+from holodata.core.errors import HoloError
+from holodata.core.files import atomic_write, sha256_file
 
 CATALOG_VERSION = "1"
 # Decisions that keep a clip in the training set (holo score's "warn" clips are usable).

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.core.errors import HoloError, atomic_write
+from holodata.core.errors import HoloError
+from holodata.core.files import atomic_write
 
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from holodata import __version__
-from holodata.core.errors import sha256_file, write_text_atomic
+from holodata.core.files import sha256_file, write_text_atomic
 
 
 @functools.lru_cache(maxsize=64)

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.core.errors import HoloError, sha256_file
+from holodata.core.errors import HoloError
+from holodata.core.files import sha256_file
 from holodata.core.rotations import matrix_to_quat, quat_conj
 from holodata.formats.human import (
     CMU_UNIT_M,

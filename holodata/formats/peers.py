@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from holodata.core import rotations as rot
-from holodata.core.errors import HoloError, sha256_file
+from holodata.core.errors import HoloError
+from holodata.core.files import sha256_file
 from holodata.core.npzio import load_npz, npz_keys
 from holodata.core.robot import G1_JOINT_NAMES, RobotSpec, g1
 from holodata.formats.holonpz import checked_unit_quat

@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.core.errors import HoloError, sha256_file
+from holodata.core.errors import HoloError
+from holodata.core.files import sha256_file
 from holodata.core.rotations import matrix_to_quat, quat_conj, quat_from_rotvec
 from holodata.formats.human import HumanMotion, forward_kinematics, quat_right_matrix
 

@@ -24,7 +24,8 @@ import os
 import time
 from pathlib import Path
 
-from holodata.core.errors import HoloError, sha256_file, write_text_atomic
+from holodata.core.errors import HoloError
+from holodata.core.files import sha256_file, write_text_atomic
 
 CACHE_ENV = "HOLO_CACHE_DIR"
 CACHE_FILE = "verified_shards.json"

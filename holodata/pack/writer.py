@@ -33,7 +33,8 @@ import h5py
 import numpy as np
 
 from holodata.core import rotations as rot
-from holodata.core.errors import HoloError, atomic_write, make_dir, sha256_file, write_error, write_text_atomic
+from holodata.core.errors import HoloError, write_error
+from holodata.core.files import atomic_write, make_dir, sha256_file, write_text_atomic
 from holodata.core.npzio import load_npz, read_json_array
 from holodata.core.robot import RobotSpec, g1
 from holodata.formats.holonpz import read_holomotion_npz

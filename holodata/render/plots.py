@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.core.errors import atomic_write
+from holodata.core.files import atomic_write
 
 STRIP_MAX = 12  # up to this many clips, each one is a labelled point
 _WARN, _REJECT = "#dd8452", "#c44e52"

@@ -14,7 +14,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from holodata.core.errors import HoloError, atomic_write
+from holodata.core.errors import HoloError
+from holodata.core.files import atomic_write
 from holodata.core.robot import RobotSpec, g1
 from holodata.render import offscreen
 

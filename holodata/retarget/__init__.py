@@ -37,7 +37,8 @@ from holodata.core import rotations as rot
 from holodata.core import stamps
 from holodata.core.config import read_toml
 from holodata.core.contacts import ContactChecker
-from holodata.core.errors import HoloError, sha256_file
+from holodata.core.errors import HoloError
+from holodata.core.files import sha256_file
 from holodata.core.robot import RobotSpec, build_kinematic_model, g1
 from holodata.formats.human import HumanMotion, resample
 from holodata.formats.motion import DEFAULT_FPS, RobotMotion

@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from holodata.core.errors import atomic_write
+from holodata.core.files import atomic_write
 
 MACRO = "macro"
 # Per-clip columns, in order; failure_frame is null for a successful clip.

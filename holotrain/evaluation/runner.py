@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from holodata.core.errors import HoloError, write_text_atomic
+from holodata.core.errors import HoloError
+from holodata.core.files import write_text_atomic
 from holodata.core.robot import RobotSpec, g1
 from holodata.core.workers import run_jobs
 from holodata.formats.holonpz import motion_arrays, write_holomotion_npz
