@@ -48,6 +48,18 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def quat_left_matrix(a: np.ndarray) -> np.ndarray:
+    """(4, 4) L with a ⊗ b = L @ b, for applying one fixed rotation to many quaternions as a matmul."""
+    w, x, y, z = a
+    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+
+
+def quat_right_matrix(b: np.ndarray) -> np.ndarray:
+    """(4, 4) R with a ⊗ b = R @ a."""
+    w, x, y, z = b
+    return np.array([[w, -x, -y, -z], [x, w, z, -y], [y, -z, w, x], [z, y, -x, w]])
+
+
 def quat_apply(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
     w = q[..., :1]

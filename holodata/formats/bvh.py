@@ -22,14 +22,12 @@ import numpy as np
 
 from holodata.core.errors import HoloError
 from holodata.core.files import sha256_file
-from holodata.core.rotations import matrix_to_quat, quat_conj
+from holodata.core.rotations import matrix_to_quat, quat_conj, quat_left_matrix, quat_right_matrix
 from holodata.formats.human import (
     CMU_UNIT_M,
     HumanMotion,
     detect_skeleton,
     forward_kinematics,
-    quat_left_matrix,
-    quat_right_matrix,
 )
 
 _CHANNELS = {f"{a}{k}": (a.lower(), k) for a in "XYZ" for k in ("position", "rotation")}

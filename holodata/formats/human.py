@@ -146,18 +146,6 @@ def foot_joint_indices(skeleton: str, joint_names: tuple[str, ...]) -> np.ndarra
 # --- kinematics -----------------------------------------------------------------------------------------
 
 
-def quat_left_matrix(a: np.ndarray) -> np.ndarray:
-    """(4, 4) L with a ⊗ b = L @ b, for applying one fixed rotation to many quaternions as a matmul."""
-    w, x, y, z = a
-    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
-
-
-def quat_right_matrix(b: np.ndarray) -> np.ndarray:
-    """(4, 4) R with a ⊗ b = R @ a."""
-    w, x, y, z = b
-    return np.array([[w, -x, -y, -z], [x, w, z, -y], [y, -z, w, x], [z, y, -x, w]])
-
-
 def forward_kinematics(parents: np.ndarray, offsets: np.ndarray, root_pos: np.ndarray,
                        local_quat: np.ndarray, local_pos: np.ndarray | None = None,
                        quat_map: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -167,7 +155,7 @@ def forward_kinematics(parents: np.ndarray, offsets: np.ndarray, root_pos: np.nd
     local_pos: optional (T, J, 3) per-frame parent-relative positions (BVH joints with position channels);
     root_pos: (T, 3); local_quat: (T, J, 4) wxyz, each joint relative to its parent; quat_map: optional
     (4, 4) linear map applied to every output quaternion (a constant change of frame, see
-    `quat_left_matrix`). Fastest on chunks of a few thousand frames, which stay in cache.
+    `rotations.quat_left_matrix`). Fastest on chunks of a few thousand frames, which stay in cache.
     """
     T, J = local_quat.shape[:2]
     # Component-major (4, J, T) layout: each joint's update is a few dozen operations on contiguous length-T

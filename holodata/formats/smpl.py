@@ -27,8 +27,8 @@ import numpy as np
 
 from holodata.core.errors import HoloError
 from holodata.core.files import sha256_file
-from holodata.core.rotations import matrix_to_quat, quat_conj, quat_from_rotvec
-from holodata.formats.human import HumanMotion, forward_kinematics, quat_right_matrix
+from holodata.core.rotations import matrix_to_quat, quat_conj, quat_from_rotvec, quat_right_matrix
+from holodata.formats.human import HumanMotion, forward_kinematics
 
 SMPL_JOINT_NAMES: tuple[str, ...] = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
