@@ -30,7 +30,7 @@ import numpy as np
 
 from holodata.core.robot import g1
 from holodata.formats.holonpz import write_holomotion_npz
-from holodata.formats.peers import convert_file
+from holodata.ingest.convert import convert_file
 from holodata.pack.motiondb import MotionDB
 from holodata.pack.writer import pack
 

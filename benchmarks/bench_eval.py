@@ -27,7 +27,7 @@ import torch
 
 from holodata.core.robot import g1
 from holodata.formats.holonpz import write_holomotion_npz
-from holodata.formats.peers import convert_file
+from holodata.ingest.convert import convert_file
 from holotrain.config import PolicyConfig
 from holotrain.env import MotionListSource, TrackingEnv
 from holotrain.evaluation.clips import find_clips

@@ -28,7 +28,7 @@ def long_clip(frames: int) -> RobotMotion:
     """The real walking clip tiled to `frames` (or a synthetic sway when ../shared is absent)."""
     spec = g1()
     if SHARED_WALK.is_file():
-        from holodata.formats.peers import convert_file
+        from holodata.ingest.convert import convert_file
 
         base = convert_file(SHARED_WALK)
         reps = int(np.ceil(frames / base.num_frames))

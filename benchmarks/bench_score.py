@@ -33,7 +33,7 @@ WALK = Path(__file__).resolve().parents[2] / "shared" / "data" / "g1_csv" / "wal
 
 def long_clip(scorer: Scorer, repeat: int) -> tuple[RobotMotion, str]:
     if WALK.is_file():
-        from holodata.formats.peers import convert_file
+        from holodata.ingest.convert import convert_file
 
         m = convert_file(WALK)
         source = f"{WALK.name} x{repeat}"

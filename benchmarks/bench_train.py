@@ -111,7 +111,7 @@ def start_states(source: MotionListSource, n: int) -> tuple[np.ndarray, np.ndarr
 def reference_source() -> MotionListSource:
     """The walking clip when ../shared is there, else 20 s of standing in the default pose."""
     if WALK.is_file():
-        from holodata.formats.peers import convert_file
+        from holodata.ingest.convert import convert_file
 
         return MotionListSource([convert_file(WALK)])
     spec = g1()

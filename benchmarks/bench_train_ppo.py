@@ -126,7 +126,7 @@ def ppo_speedup(dense: str = "compact", envs: int = 64, minibatches: int = 4, re
 def iteration_split(iterations: int = 3, envs: int = 32) -> dict:
     """(c): rollout and update seconds of one compact-configuration iteration on the real walking clip
     (the median of `iterations` after one warm-up iteration)."""
-    from holodata.formats.peers import convert_file
+    from holodata.ingest.convert import convert_file
     from holotrain.env import MotionListSource
     from holotrain.train import TrainConfig, Trainer
 

@@ -10,7 +10,7 @@ from rich.markup import escape
 from holodata.core.inputs import output_clashes
 from holodata.core.robot import g1
 from holodata.formats.holonpz import write_holomotion_npz
-from holodata.formats.peers import FORMATS, convert_file
+from holodata.ingest.convert import FORMATS, convert_file
 
 from .common import console, expand_inputs, print_json, run_batch
 

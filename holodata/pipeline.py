@@ -38,7 +38,7 @@ INPUT_SUFFIXES = (".npz", ".csv", ".bvh", ".pkl")
 STAGE_CODE = {
     "import": ("holodata.ingest.importer", "holodata.formats.smpl", "holodata.formats.bvh", "holodata.formats.human"),
     "retarget": ("holodata.retarget", "holodata.formats.human", "holodata.core.contacts", "holodata.formats.motion"),
-    "convert": ("holodata.formats.peers",),
+    "convert": ("holodata.ingest.convert", "holodata.formats.peers"),
     "validate": ("holodata.validate", "holodata.core.contacts"),
     "score": ("holodata.score.scorer", "holodata.score.dynamics"),
 }
@@ -214,7 +214,7 @@ def _retarget(job: ClipJob, human_npz: Path, config: PipelineConfig, out: Path) 
 
 def _convert(job: ClipJob, out: Path) -> None:
     from holodata.formats.holonpz import write_holomotion_npz
-    from holodata.formats.peers import convert_file
+    from holodata.ingest.convert import convert_file
 
     motion = convert_file(job.path, fmt=job.source.format)
     write_holomotion_npz(out, motion.replace(metadata={**motion.metadata, **_provenance(job)}))

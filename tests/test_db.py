@@ -24,7 +24,7 @@ from holodata.core.npzio import json_array, load_npz, save_npz
 from holodata.core.robot import g1
 from holodata.formats.holonpz import write_holomotion_npz
 from holodata.formats.motion import compute_body_states
-from holodata.formats.peers import convert_file
+from holodata.ingest.convert import convert_file
 from holodata.pack.motiondb import MotionDB, read_manifest
 from holodata.pack.writer import pack, parse_size
 from tests.conftest import SHARED_DATA, requires_shared

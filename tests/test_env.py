@@ -9,7 +9,7 @@ import pytest
 
 from holodata.core.errors import HoloError
 from holodata.core.robot import g1
-from holodata.formats.peers import convert_file
+from holodata.ingest.convert import convert_file
 from holotrain.env import EnvConfig, MotionListSource, TrackingEnv, WeightedSource
 from holotrain.env.config import RandomizationConfig, TerminationConfig
 from holotrain.env.terrain import HFIELD

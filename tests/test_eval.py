@@ -18,7 +18,7 @@ from holodata.core.errors import HoloError
 from holodata.core.npzio import load_npz
 from holodata.core.robot import g1
 from holodata.formats.holonpz import motion_from_arrays, read_holomotion_npz, write_holomotion_npz
-from holodata.formats.peers import convert_file
+from holodata.ingest.convert import convert_file
 from holodata.pack.writer import pack
 from holotrain.config import PolicyConfig
 from holotrain.evaluation import report

@@ -6,7 +6,7 @@ from holodata.core import rotations as rot
 from holodata.core.robot import g1
 from holodata.formats.holonpz import read_holomotion_npz, write_holomotion_npz
 from holodata.formats.motion import RobotMotion, compute_body_states, resample
-from holodata.formats.peers import convert_file
+from holodata.ingest.convert import convert_file
 from tests.conftest import SHARED_DATA, requires_shared
 
 CSVS = sorted((SHARED_DATA / "g1_csv").glob("*.csv"))

@@ -32,7 +32,7 @@ def walk():
     """The cleanest real clip at 50 fps (loaded once)."""
     if not (DATA / "walk1_subject1.csv").is_file():
         pytest.skip("../shared/data/g1_csv (real G1 clips) is not available")
-    from holodata.formats.peers import convert_file
+    from holodata.ingest.convert import convert_file
 
     return convert_file(DATA / "walk1_subject1.csv")
 
@@ -115,7 +115,7 @@ def test_teleport_is_root_speed(scorer, clean):
 def test_too_fast_exceeds_torque_limits(scorer):
     """A dance played 3× faster: arm accelerations ×9 need more than the 25 N·m of the arm motors.
     (The walk's light arm swing stays within them even at 6×.)"""
-    from holodata.formats.peers import convert_file
+    from holodata.ingest.convert import convert_file
 
     dance = convert_file(DATA / "dance1_subject2.csv")
     normal = scorer.score_motion(crop(dance, 1000, 150))
@@ -135,7 +135,7 @@ def test_flying_phase(scorer, clean):
 @needs_data
 @pytest.mark.parametrize("name", ["walk1_subject1", "dance1_subject2", "fallAndGetUp3_subject1"])
 def test_real_clips_are_not_rejected(scorer, name):
-    from holodata.formats.peers import convert_file
+    from holodata.ingest.convert import convert_file
 
     r = scorer.score_motion(convert_file(DATA / f"{name}.csv"))
     assert r.decision in ("accept", "warn"), r.reasons

@@ -56,7 +56,7 @@ def tiny_config(tmp_path, **overrides) -> train.TrainConfig:
 
 @pytest.fixture(scope="module")
 def walk_source():
-    from holodata.formats.peers import convert_file
+    from holodata.ingest.convert import convert_file
     from holotrain.env import MotionListSource
 
     return MotionListSource([convert_file(WALK_CSV)])
@@ -130,7 +130,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, walk_sourc
     assert load_policy(ckpt).cfg == cfg.policy
 
     # Other motions than those the run was saved with cannot give back its windows.
-    from holodata.formats.peers import convert_file
+    from holodata.ingest.convert import convert_file
     from holotrain.env import MotionListSource
 
     dance = MotionListSource([convert_file(SHARED_DATA / "g1_csv" / "dance1_subject2.csv")])
@@ -159,7 +159,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, walk_source
 def test_holo_train_two_iterations_then_resume(tmp_path, monkeypatch):
     from cli.app import app
     from holodata.formats.holonpz import write_holomotion_npz
-    from holodata.formats.peers import convert_file
+    from holodata.ingest.convert import convert_file
     from holodata.pack.writer import pack
 
     npz = write_holomotion_npz(tmp_path / "walk1_subject1.npz", convert_file(WALK_CSV))
