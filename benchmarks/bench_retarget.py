@@ -31,17 +31,11 @@ import numpy as np
 from holodata.core.contacts import ContactChecker
 from holodata.formats.human import resample
 from holodata.ingest.importer import import_file
-from holodata.retarget import (
-    Retargeter,
-    SolveStats,
-    Targets,
-    build_targets,
-    config_path_for,
-    drop_reference_frames,
-    load_config,
-    plant_feet,
-    retarget_report,
-)
+from holodata.retarget.clip import drop_reference_frames
+from holodata.retarget.config import config_path_for, load_config
+from holodata.retarget.report import retarget_report
+from holodata.retarget.solver import Retargeter, SolveStats
+from holodata.retarget.targets import Targets, build_targets, plant_feet
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 DEFAULT_CLIP = SHARED / "amass" / "accad_c17_run_change_direction_smplx_stageii.npz"
@@ -127,7 +121,7 @@ def best_of(fn, repeats: int) -> dict:
 def prepare(clip: Path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        # The same input preparation as `holodata.retarget.retarget`.
+        # The same input preparation as `holodata.retarget.clip.retarget`.
         human = resample(drop_reference_frames(import_file(clip))[0], 50.0)
     config = load_config(config_path_for(human.skeleton))
     rt = Retargeter(config)

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from holodata.core.inputs import output_clashes
 from holodata.core.workers import run_jobs
-from holodata.retarget import retarget_file
+from holodata.retarget.clip import retarget_file
 
 from .common import console, expand_inputs, print_json, progress, stdout
 

@@ -206,7 +206,7 @@ def _provenance(job: ClipJob) -> dict[str, str]:
 def _retarget(job: ClipJob, human_npz: Path, config: PipelineConfig, out: Path) -> None:
     from holodata.formats.holonpz import write_holomotion_npz
     from holodata.formats.human import load_human
-    from holodata.retarget import retarget
+    from holodata.retarget.clip import retarget
 
     motion = retarget(load_human(human_npz), config.retarget_config).motion
     write_holomotion_npz(out, motion.replace(metadata={**motion.metadata, **_provenance(job)}))

@@ -18,22 +18,11 @@ from holodata.core.robot import g1
 from holodata.formats.holonpz import read_holomotion_npz
 from holodata.formats.human import HumanMotion, resample, save_human, trim
 from holodata.ingest.importer import import_file
-from holodata.retarget import (
-    CONFIG_DIR,
-    ContactSettings,
-    Retargeter,
-    _align_quat,
-    _dead_band,
-    build_targets,
-    check_config,
-    config_path_for,
-    detect_contacts,
-    drop_reference_frames,
-    load_config,
-    plant_feet,
-    retarget,
-    retarget_file,
-)
+from holodata.retarget.clip import drop_reference_frames, retarget, retarget_file
+from holodata.retarget.config import CONFIG_DIR, ContactSettings, check_config, config_path_for, load_config
+from holodata.retarget.rest import _align_quat
+from holodata.retarget.solver import Retargeter
+from holodata.retarget.targets import _dead_band, build_targets, detect_contacts, plant_feet
 from holodata.validate import Validator
 from tests.conftest import SHARED_DATA, requires_shared
 
