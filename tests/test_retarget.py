@@ -3,6 +3,10 @@ resumable; bad input fails with one clear error and writes nothing; the pure hel
 
 import dataclasses
 import json
+import os
+import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -181,6 +185,41 @@ def test_resume_skips_up_to_date_output_and_redoes_on_config_change(tmp_path):
     edited = tmp_path / "edited.toml"
     edited.write_text(config_path_for("smpl").read_text() + "\n# edited\n")
     assert not retarget_file(clip, tmp_path / "out", config=edited)["skipped"]
+
+
+# Run on a copy of holodata: every file of the retarget package is edited in turn, and the code version that
+# resume (retarget_file) and the pipeline's retarget stage record must change each time.
+_EDIT_EACH_MODULE = """
+import json, sys
+from pathlib import Path
+from holodata.core import stamps
+from holodata.pipeline import STAGE_CODE
+from holodata.retarget.clip import code_version
+
+def versions():
+    stamps.code_version.cache_clear()
+    return code_version(), stamps.code_version(*STAGE_CODE["retarget"])
+
+before, changed = versions(), {}
+for path in sorted(Path(sys.argv[1]).glob("*.py")):
+    text = path.read_text()
+    path.write_text(text + "\\n# edited\\n")
+    after = versions()
+    path.write_text(text)
+    changed[path.name] = [a != b for a, b in zip(before, after)]
+print(json.dumps(changed))
+"""
+
+
+def test_the_resume_code_version_covers_every_module_of_the_package(tmp_path):
+    package = Path(__file__).resolve().parents[1] / "holodata"
+    shutil.copytree(package, tmp_path / "holodata", ignore=shutil.ignore_patterns("__pycache__"))
+    run = subprocess.run([sys.executable, "-c", _EDIT_EACH_MODULE, str(tmp_path / "holodata" / "retarget")],
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(tmp_path)}, capture_output=True, text=True,
+                         timeout=120, check=True)
+    changed = json.loads(run.stdout)
+    assert set(changed) == {p.name for p in (package / "retarget").glob("*.py")} and len(changed) >= 8
+    assert all(resume and stage for resume, stage in changed.values()), changed
 
 
 @requires_shared

@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import importlib
-import inspect
+import importlib.util
 import json
 import os
 from dataclasses import dataclass
@@ -24,11 +23,31 @@ from holodata.core.files import sha256_file, write_text_atomic
 
 @functools.lru_cache(maxsize=64)
 def code_version(*modules: str) -> str:
-    """holo's version plus a hash of the named modules' source: editing a stage invalidates its cache."""
+    """holo's version plus a hash of the named modules' source, where a package stands for every module in it:
+    editing any file of a stage invalidates its cache."""
     h = hashlib.sha256()
-    for name in modules:
-        h.update(inspect.getsource(importlib.import_module(name)).encode())
+    for name, path in source_files(modules):
+        h.update(name.encode() + b"\0" + path.read_bytes())
     return f"{__version__}+{h.hexdigest()[:12]}"
+
+
+def source_files(modules: tuple[str, ...]) -> list[tuple[str, Path]]:
+    """(module name, source file) of each named module, and of every module inside each named package."""
+    out = []
+    for name in modules:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ModuleNotFoundError(name)
+        if spec.submodule_search_locations is None:
+            out.append((name, Path(spec.origin)))
+            continue
+        for root in map(Path, spec.submodule_search_locations):
+            for path in sorted(root.rglob("*.py")):
+                parts = path.relative_to(root).with_suffix("").parts
+                if parts[-1] == "__init__":
+                    parts = parts[:-1]
+                out.append((".".join((name, *parts)), path))
+    return out
 
 
 def params_hash(params) -> str:
