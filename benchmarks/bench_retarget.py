@@ -101,9 +101,10 @@ class GMRStyle:
         return out
 
 
-def quality(rt: Retargeter, qpos: np.ndarray, scaled: Targets, planted: Targets, checker: ContactChecker) -> dict:
+def quality(retargeter: Retargeter, qpos: np.ndarray, scaled: Targets, planted: Targets,
+            checker: ContactChecker) -> dict:
     """holo's retarget report for any solution of these targets (contacts judged on the human's)."""
-    rep = retarget_report(rt, qpos, scaled, planted, 50.0, checker, SolveStats(np.ones(len(qpos)), 0.0))
+    rep = retarget_report(retargeter, qpos, scaled, planted, 50.0, checker, SolveStats(np.ones(len(qpos)), 0.0))
     return {k: rep[k] for k in QUALITY_KEYS}
 
 
@@ -124,19 +125,19 @@ def prepare(clip: Path):
         # The same input preparation as `holodata.retarget.clip.retarget`.
         human = resample(drop_reference_frames(import_file(clip))[0], 50.0)
     config = load_config(config_path_for(human.skeleton))
-    rt = Retargeter(config)
-    scaled = build_targets(human, config, rt.rest)
-    planted = plant_feet(scaled, human, config, rt.rest)
-    return rt, scaled, planted
+    retargeter = Retargeter(config)
+    scaled = build_targets(human, config, retargeter.rest)
+    planted = plant_feet(scaled, human, config, retargeter.rest)
+    return retargeter, scaled, planted
 
 
 def _holo_worker(args) -> tuple[int, float]:
     """Frames retargeted and CPU seconds spent, in one worker process."""
     clip, repeats = args
-    rt, _, planted = prepare(Path(clip))
+    retargeter, _, planted = prepare(Path(clip))
     start = time.process_time()
     for _ in range(repeats):
-        rt.solve(planted, 50.0)
+        retargeter.solve(planted, 50.0)
     return len(planted.pos) * repeats, time.process_time() - start
 
 
@@ -160,15 +161,15 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
-    rt, scaled, planted = prepare(args.clip)
+    retargeter, scaled, planted = prepare(args.clip)
     T = len(scaled.pos)
-    holo_q, _ = rt.solve(planted, 50.0)
-    holo_t = best_of(lambda: rt.solve(planted, 50.0), args.repeats)
+    holo_q, _ = retargeter.solve(planted, 50.0)
+    holo_t = best_of(lambda: retargeter.solve(planted, 50.0), args.repeats)
     # Both start from the same settled first frame; the baseline keeps its last run's result.
     base = {}
 
     def run_baseline():
-        base["q"] = GMRStyle(rt.model, holo_q[0], scaled.bodies).solve(scaled)
+        base["q"] = GMRStyle(retargeter.model, holo_q[0], scaled.bodies).solve(scaled)
 
     base_t = best_of(run_baseline, args.repeats)
     result = {
@@ -180,9 +181,9 @@ def main() -> None:
         "holo_wall_frames_per_s": T / holo_t["wall"],
         "baseline_wall_frames_per_s": T / base_t["wall"],
     }
-    checker = ContactChecker(rt.spec)
-    holo_quality, base_quality = quality(rt, holo_q, scaled, planted, checker), quality(rt, base["q"], scaled,
-                                                                                         planted, checker)
+    checker = ContactChecker(retargeter.spec)
+    holo_quality = quality(retargeter, holo_q, scaled, planted, checker)
+    base_quality = quality(retargeter, base["q"], scaled, planted, checker)
     result.update({"holo_mean_err_mm": holo_quality["mean_err_mm"],
                    "baseline_mean_err_mm": base_quality["mean_err_mm"],
                    "holo": holo_quality, "baseline": base_quality})

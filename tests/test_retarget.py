@@ -24,7 +24,7 @@ from holodata.formats.human import HumanMotion, resample, save_human, trim
 from holodata.ingest.importer import import_file
 from holodata.retarget.clip import drop_reference_frames, retarget, retarget_file
 from holodata.retarget.config import CONFIG_DIR, ContactSettings, check_config, config_path_for, load_config
-from holodata.retarget.rest import _align_quat
+from holodata.retarget.rest import align_quat
 from holodata.retarget.solver import Retargeter
 from holodata.retarget.targets import _dead_band, build_targets, detect_contacts, plant_feet
 from holodata.validate import Validator
@@ -123,11 +123,11 @@ def test_no_more_jitter_than_the_gmr_style_loop():
     baseline), although holo also plants the feet."""
     from benchmarks.bench_retarget import GMRStyle, prepare, quality
 
-    rt, scaled, planted = prepare(RUN)
-    holo, _ = rt.solve(planted, 50.0)
-    base = GMRStyle(rt.model, holo[0], scaled.bodies).solve(scaled)
-    checker = ContactChecker(rt.spec)
-    jerk = [quality(rt, q, scaled, planted, checker)["jerk_mean"] for q in (holo, base)]
+    retargeter, scaled, planted = prepare(RUN)
+    holo, _ = retargeter.solve(planted, 50.0)
+    base = GMRStyle(retargeter.model, holo[0], scaled.bodies).solve(scaled)
+    checker = ContactChecker(retargeter.spec)
+    jerk = [quality(retargeter, q, scaled, planted, checker)["jerk_mean"] for q in (holo, base)]
     assert jerk[0] <= jerk[1]
 
 
@@ -168,10 +168,10 @@ def test_a_lunge_from_a_t_pose_never_self_collides():
     sees coming; the per-frame check still keeps every pair apart."""
     human = resample(trim(quiet_import(SHARED_DATA / "bvh" / "cmu_01_01.bvh"), 0.0, 1.0), 50.0)
     cfg = load_config(config_path_for("cmu"))
-    rt = Retargeter(cfg)
-    targets = build_targets(human, cfg, rt.rest)
-    qpos, _ = rt.solve(plant_feet(targets, human, cfg, rt.rest), 50.0)
-    assert not ContactChecker(rt.spec).scan(qpos).self_collision.any()
+    retargeter = Retargeter(cfg)
+    targets = build_targets(human, cfg, retargeter.rest)
+    qpos, _ = retargeter.solve(plant_feet(targets, human, cfg, retargeter.rest), 50.0)
+    assert not ContactChecker(retargeter.spec).scan(qpos).self_collision.any()
 
 
 @requires_shared
@@ -341,7 +341,7 @@ def test_dead_band_holds_still_then_drags_at_the_tolerance():
 def test_align_quat_maps_one_direction_onto_another():
     for a, b in [([0, 0, -1], [0, 1, 0]), ([1, 0, 0], [1, 0, 0]), ([1, 0, 0], [-1, 0, 0]), ([1, 2, 3], [-2, 0, 1])]:
         a, b = np.array(a, float), np.array(b, float)
-        got = rot.quat_apply(_align_quat(a, b), a / np.linalg.norm(a))
+        got = rot.quat_apply(align_quat(a, b), a / np.linalg.norm(a))
         assert np.allclose(got, b / np.linalg.norm(b), atol=1e-9)
 
 
@@ -375,10 +375,10 @@ def test_drop_reference_frames_removes_a_leading_t_pose_only():
 def test_planted_targets_sit_on_the_floor_and_hold_still():
     human = quiet_import(STAND, fps=50.0)
     cfg = load_config(config_path_for("smpl"))
-    rt = Retargeter(cfg)
-    scaled = build_targets(human, cfg, rt.rest)
-    planted = plant_feet(scaled, human, cfg, rt.rest)
+    retargeter = Retargeter(cfg)
+    scaled = build_targets(human, cfg, retargeter.rest)
+    planted = plant_feet(scaled, human, cfg, retargeter.rest)
     k = [planted.bodies.index(b) for b in cfg.contact.robot]
     assert planted.contact.all()
-    assert np.allclose(planted.pos[:, k, 2], rt.rest.foot_height_m)  # flat sole exactly on z = 0
+    assert np.allclose(planted.pos[:, k, 2], retargeter.rest.foot_height_m)  # flat sole exactly on z = 0
     assert np.ptp(planted.pos[:, k, :2], axis=0).max() <= cfg.contact.slide_tol_m

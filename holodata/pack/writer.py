@@ -96,10 +96,6 @@ class PackResult:
     up_to_date: bool  # nothing needed doing
 
     @property
-    def manifest_path(self) -> Path:
-        return self.db_dir / MANIFEST
-
-    @property
     def num_frames(self) -> int:
         return sum(c.length for c in self.clips)
 

@@ -70,15 +70,16 @@ def drop_reference_frames(human: HumanMotion, max_speed_mps: float = MAX_HUMAN_S
     return replace(human, joint_pos_w=human.joint_pos_w[n:], joint_quat_w=human.joint_quat_w[n:]), n
 
 
-def _cached_retargeter(config_path: str, robot_xml: str) -> tuple[Retargeter, ContactChecker]:
-    """One Retargeter per process, config file content and robot: model building costs ~0.1 s per clip."""
+def retargeter_for(config_path: str, robot_xml: str) -> tuple[Retargeter, ContactChecker]:
+    """The Retargeter (and contact checker) of a config file's current content and a robot, built once per
+    process: model building costs ~0.1 s per clip."""
     if not Path(config_path).is_file():
         raise HoloError(config_path, "retarget config not found")
-    return _retargeter_for(config_path, sha256_file(config_path), robot_xml)
+    return _build_retargeter(config_path, sha256_file(config_path), robot_xml)
 
 
 @functools.lru_cache(maxsize=4)
-def _retargeter_for(config_path: str, config_sha256: str, robot_xml: str) -> tuple[Retargeter, ContactChecker]:
+def _build_retargeter(config_path: str, config_sha256: str, robot_xml: str) -> tuple[Retargeter, ContactChecker]:
     spec = g1(robot_xml)
     config = load_config(config_path)
     if config.sha256 != config_sha256:
@@ -104,15 +105,15 @@ def retarget(human: HumanMotion, config: RetargetConfig | str | Path | None = No
         else:
             path = config if config is not None else config_path_for(human.skeleton)
             spec = spec or g1()
-            retargeter, checker = _cached_retargeter(str(path), str(spec.xml_path))
+            retargeter, checker = retargeter_for(str(path), str(spec.xml_path))
     cfg = retargeter.config
     check_config(cfg, retargeter.spec, human)
     human, dropped = drop_reference_frames(human)
-    h = resample(human, fps)
-    if h.num_frames < 2:
+    resampled = resample(human, fps)
+    if resampled.num_frames < 2:
         raise HoloError(src, f"clip is shorter than one frame at {fps:g} fps")
-    scaled = build_targets(h, cfg, retargeter.rest)
-    planted = plant_feet(scaled, h, cfg, retargeter.rest)
+    scaled = build_targets(resampled, cfg, retargeter.rest)
+    planted = plant_feet(scaled, resampled, cfg, retargeter.rest)
     qpos, stats = retargeter.solve(planted, fps)
     checker = checker or ContactChecker(retargeter.spec)
     report = retarget_report(retargeter, qpos, scaled, planted, fps, checker, stats)
@@ -169,7 +170,7 @@ def retarget_file(src: str | Path, out_dir: str | Path, config: str | Path | Non
     human = import_file(src)
     cfg_path = Path(config) if config is not None else config_path_for(human.skeleton)
     spec = g1(robot_xml)
-    retargeter, checker = _cached_retargeter(str(cfg_path), str(spec.xml_path))
+    retargeter, checker = retargeter_for(str(cfg_path), str(spec.xml_path))
     row = {"file": str(src), "out": str(out), "ok": True, "skipped": False}
     if resume and is_up_to_date(out, digest, retargeter.config):
         rep = _stored_metadata(out)["retarget"]

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 
 
-def _collision_geoms(model: mujoco.MjModel, bodies) -> list[int]:
+def collision_geoms(model: mujoco.MjModel, bodies) -> list[int]:
     ids = {model.body(b).id for b in bodies}
     return [g for g in range(model.ngeom)
             if model.geom_bodyid[g] in ids and (model.geom_contype[g] or model.geom_conaffinity[g])]

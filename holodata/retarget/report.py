@@ -8,9 +8,9 @@ import numpy as np
 from holodata.core.contacts import ContactChecker
 from holodata.core.robot import RobotSpec
 from holodata.retarget.config import RetargetConfig
-from holodata.retarget.limits import _collision_geoms
+from holodata.retarget.limits import collision_geoms
 from holodata.retarget.solver import Retargeter, SolveStats
-from holodata.retarget.targets import Targets, _runs
+from holodata.retarget.targets import Targets, true_runs
 
 # Joint-limit excess below this is float noise at the bound (the validator's tolerance).
 LIMIT_TOL_RAD = 1e-3
@@ -24,7 +24,7 @@ def _report_kinematics(model: mujoco.MjModel, qpos: np.ndarray, bodies, feet, fo
     data = mujoco.MjData(model)
     ids = [model.body(b).id for b in bodies]
     foot_ids = [model.body(f).id for f in feet]
-    geoms = [_collision_geoms(model, [f]) for f in feet]
+    geoms = [collision_geoms(model, [f]) for f in feet]
     T = len(qpos)
     pos, sole, pivot = np.empty((T, len(ids), 3)), np.empty((T, len(feet))), np.empty((T, len(feet), 3))
     for t, q in enumerate(qpos):
@@ -43,17 +43,17 @@ def key_bodies(config: RetargetConfig, spec: RobotSpec) -> list[str]:
     return [b for b in spec.key_bodies if b in mapped]
 
 
-def retarget_report(rt: Retargeter, qpos: np.ndarray, scaled: Targets, planted: Targets, fps: float,
+def retarget_report(retargeter: Retargeter, qpos: np.ndarray, scaled: Targets, planted: Targets, fps: float,
                     checker: ContactChecker, stats: SolveStats) -> dict:
     """Faithfulness and physical cleanliness of one retargeted clip (plain JSON types).
 
     Key-body errors are against the scaled human targets before feet are planted: what the human did, not
     what the contact handling asked for. Contact errors are over planted frames only.
     """
-    spec, cfg = rt.spec, rt.config
+    spec, cfg = retargeter.spec, retargeter.config
     keys = key_bodies(cfg, spec)
     cols = [scaled.bodies.index(k) for k in keys]
-    body_pos, sole, pivots = _report_kinematics(rt.model, qpos, keys, cfg.contact.robot, planted.pivot_m)
+    body_pos, sole, pivots = _report_kinematics(retargeter.model, qpos, keys, cfg.contact.robot, planted.pivot_m)
     err = np.linalg.norm(body_pos - scaled.pos[:, cols], axis=-1)
     T = len(qpos)
     dof = qpos[:, 7:]
@@ -61,7 +61,7 @@ def retarget_report(rt: Retargeter, qpos: np.ndarray, scaled: Targets, planted: 
     scan = checker.scan(qpos)
     slide = []
     for side in range(2):
-        for a, b in _runs(planted.contact[:, side]):
+        for a, b in true_runs(planted.contact[:, side]):
             xy = pivots[a:b, side, :2]
             slide.append(float(np.linalg.norm(xy - xy[0], axis=-1).max()))
     on = planted.contact

@@ -60,7 +60,7 @@ def human_rest_positions(human: HumanMotion) -> np.ndarray:
     return rest
 
 
-def _align_quat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def align_quat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The shortest rotation (4,) taking direction a onto direction b."""
     a = a / np.linalg.norm(a)
     b = b / np.linalg.norm(b)

@@ -11,9 +11,9 @@ import numpy as np
 
 from holodata.core.robot import RobotSpec, build_kinematic_model, g1
 from holodata.retarget.config import RetargetConfig, check_config
-from holodata.retarget.limits import FloorLimit, SelfCollisionLimit, _collision_geoms
+from holodata.retarget.limits import FloorLimit, SelfCollisionLimit, collision_geoms
 from holodata.retarget.rest import robot_rest
-from holodata.retarget.targets import Targets, _flat
+from holodata.retarget.targets import Targets, heading_only
 
 SOLVER = "daqp"
 # The first frame is solved until a solve removes less than this share of the remaining error.
@@ -65,14 +65,14 @@ class Retargeter:
         self.posture.set_target(self.q_default)
         self._body_ids = np.array([self.model.body(config.bodies[k].robot).id for k in self._task_cols])
         floor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-        self.floor_limit = FloorLimit(self.model, _collision_geoms(self.model, self.spec.body_names), floor,
+        self.floor_limit = FloorLimit(self.model, collision_geoms(self.model, self.spec.body_names), floor,
                                       margin=ik.floor_margin_m, detection=FLOOR_DETECTION_M)
         self.velocity_limit = mink.VelocityLimit(self.model, {j: ik.max_joint_speed for j in self.spec.joint_names})
         self.limits: list[mink.Limit] = [mink.ConfigurationLimit(self.model), self.velocity_limit, self.floor_limit]
         self._self_pairs = np.zeros((0, 2), dtype=np.int64)
         self.self_limit: SelfCollisionLimit | None = None
         if ik.self_collision and config.collision_pairs:
-            g = {name: _collision_geoms(self.model, bodies) for name, bodies in config.collision_groups.items()}
+            g = {name: collision_geoms(self.model, bodies) for name, bodies in config.collision_groups.items()}
             limit = SelfCollisionLimit(
                 self.model, [(g[a], g[b]) for a, b in config.collision_pairs], gain=0.85,
                 minimum_distance_from_collisions=ik.self_margin_m,
@@ -231,7 +231,7 @@ class Retargeter:
         q0 = self.q_default.copy()
         root = targets.bodies.index(next(b.robot for b in self.config.bodies if b.anchor == "root"))
         q0[:2] = targets.pos[0, root, :2]
-        q0[3:7] = _flat(targets.quat[0, root])
+        q0[3:7] = heading_only(targets.quat[0, root])
         self.configuration.update(q0)
         out = np.empty((T, self.model.nq))
         iters = np.zeros(T, dtype=np.int64)

@@ -9,7 +9,7 @@ import numpy as np
 from holodata.core import rotations as rot
 from holodata.formats.human import HumanMotion
 from holodata.retarget.config import ContactSettings, RetargetConfig
-from holodata.retarget.rest import RobotRest, _align_quat, human_rest_positions
+from holodata.retarget.rest import RobotRest, align_quat, human_rest_positions
 
 
 @dataclass(frozen=True)
@@ -29,9 +29,6 @@ class Targets:
     contact: np.ndarray
     pivot_m: np.ndarray
     scale: dict = field(default_factory=dict)
-
-    def replace(self, **changes) -> Targets:
-        return replace(self, **changes)
 
 
 def rest_alignment(config: RetargetConfig, rest: RobotRest, hrest: np.ndarray, idx: dict[str, int]
@@ -54,7 +51,7 @@ def rest_alignment(config: RetargetConfig, rest: RobotRest, hrest: np.ndarray, i
         c = child.get(b.robot)
         if c is not None:
             d_robot = rot.quat_apply(a, rest.pos[c] - rest.pos[b.robot])
-            a = rot.quat_mul(_align_quat(d_robot, hrest[idx[c]] - hrest[idx[b.robot]]), a)
+            a = rot.quat_mul(align_quat(d_robot, hrest[idx[c]] - hrest[idx[b.robot]]), a)
         align[b.robot] = a
     return align
 
@@ -113,12 +110,13 @@ def build_targets(human: HumanMotion, config: RetargetConfig, rest: RobotRest) -
     root_scale *= root.scale
     scales["root"] = root_scale
     pos += root_scale * root_pos[:, None, :]
-    pw = np.broadcast_to([b.position_weight for b in config.bodies], (T, K)).copy()
-    ow = np.broadcast_to([b.orientation_weight for b in config.bodies], (T, K)).copy()
-    return Targets(config.body_names(), pos, quat, pw, ow, contacts, np.zeros((T, 2)), scales)
+    position_weight = np.broadcast_to([b.position_weight for b in config.bodies], (T, K)).copy()
+    orientation_weight = np.broadcast_to([b.orientation_weight for b in config.bodies], (T, K)).copy()
+    return Targets(config.body_names(), pos, quat, position_weight, orientation_weight, contacts, np.zeros((T, 2)),
+                   scales)
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, end) of each run of True in a 1-D bool array."""
     d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
@@ -139,17 +137,17 @@ def detect_contacts(human: HumanMotion, contact: ContactSettings) -> np.ndarray:
         vel = np.gradient(p[..., :2], dt, axis=0) if len(p) > 1 else np.zeros_like(p[..., :2])
         speed = np.linalg.norm(vel, axis=-1).min(axis=1)
         mask = (low < contact.height_m) & (speed < contact.speed_mps)
-        for a, b in _runs(~mask):
+        for a, b in true_runs(~mask):
             if 0 < a and b < len(mask) and b - a < contact.min_frames:
                 mask[a:b] = True
-        for a, b in _runs(mask):
+        for a, b in true_runs(mask):
             if b - a < contact.min_frames:
                 mask[a:b] = False
         out[:, side] = mask
     return out
 
 
-def _flat(q: np.ndarray) -> np.ndarray:
+def heading_only(q: np.ndarray) -> np.ndarray:
     """Only the heading (yaw about +Z) of orientations (..., 4)."""
     return rot.quat_from_axis("z", rot.quat_yaw(q))
 
@@ -193,7 +191,7 @@ def plant_feet(targets: Targets, human: HumanMotion, config: RetargetConfig, res
     c = config.contact
     contacts = targets.contact
     pos, quat = targets.pos.copy(), targets.quat.copy()
-    pw, ow = targets.position_weight.copy(), targets.orientation_weight.copy()
+    position_weight, orientation_weight = targets.position_weight.copy(), targets.orientation_weight.copy()
     pivot = np.zeros((len(pos), 2))
     T = len(pos)
     n = c.blend_frames
@@ -203,7 +201,7 @@ def plant_feet(targets: Targets, human: HumanMotion, config: RetargetConfig, res
         weight = np.zeros(T)
         shift = np.zeros((T, 3))  # planted minus scaled position, m
         turn = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))  # world rotation from scaled to planted orientation
-        for a, b in _runs(contacts[:, side]):
+        for a, b in true_runs(contacts[:, side]):
             xy = human.joint_pos_w[a:b][:, joints, :2]
             travel = np.linalg.norm(xy - xy[:1], axis=-1).max(axis=0)
             # The first joint (the ankle, whose target the foot task tracks) unless another clearly stays put.
@@ -211,7 +209,7 @@ def plant_feet(targets: Targets, human: HumanMotion, config: RetargetConfig, res
             fwd = c.pivot_forward_m[j]
             # On the heel or a flat foot the sole lies flat; on the ball of the foot the heel is up as much as
             # the human's (its pitch is kept, its roll never: that would stand the foot on an edge).
-            flat = _flat(quat[a:b, k]) if j == 0 else _yaw_pitch(quat[a:b, k])
+            flat = heading_only(quat[a:b, k]) if j == 0 else _yaw_pitch(quat[a:b, k])
             ahead = rot.quat_apply(flat, np.broadcast_to([fwd, 0.0, 0.0], (b - a, 3)))[:, :2]
             # The pivot moves exactly as the human's pivot joint does (at the root's scale), not as the scaled
             # target does: limbs and trunk scale differently, so a still human foot has a drifting target.
@@ -234,6 +232,7 @@ def plant_feet(targets: Targets, human: HumanMotion, config: RetargetConfig, res
         pos[:, k] += weight[:, None] * shift
         identity = np.broadcast_to([1.0, 0.0, 0.0, 0.0], turn.shape)
         quat[:, k] = rot.quat_mul(rot.quat_slerp(identity, turn, weight), quat[:, k])
-        pw[:, k] = pw[:, k] + weight * (c.position_weight - pw[:, k])
-        ow[:, k] = ow[:, k] + weight * (c.orientation_weight - ow[:, k])
-    return targets.replace(pos=pos, quat=quat, position_weight=pw, orientation_weight=ow, pivot_m=pivot)
+        position_weight[:, k] += weight * (c.position_weight - position_weight[:, k])
+        orientation_weight[:, k] += weight * (c.orientation_weight - orientation_weight[:, k])
+    return replace(targets, pos=pos, quat=quat, position_weight=position_weight,
+                   orientation_weight=orientation_weight, pivot_m=pivot)
