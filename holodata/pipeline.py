@@ -29,7 +29,7 @@ from holodata.core.errors import HoloError, error_line
 from holodata.core.files import sha256_file, write_text_atomic
 from holodata.core.inputs import expand_inputs
 from holodata.core.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
-from holodata.core.workers import run_jobs
+from holodata.core.workers import per_process, run_jobs
 
 ROBOT_SUFFIXES = (".csv", ".pkl")
 HUMAN_SUFFIXES = (".bvh",)
@@ -231,14 +231,14 @@ def _score(robot_npz: Path, config: PipelineConfig, out: Path) -> None:
 
 
 # Building the MuJoCo and pinocchio models takes ~0.3 s: once per worker process, not once per clip.
-@functools.lru_cache(maxsize=2)
+@per_process(maxsize=2)
 def _validator(strict: bool):
     from holodata.validate import ValidateConfig, Validator
 
     return Validator(config=ValidateConfig(strict=strict))
 
 
-@functools.lru_cache(maxsize=2)
+@per_process(maxsize=2)
 def _scorer(score_config: str | None):
     from holodata.score.scorer import ScoreConfig, Scorer
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from holodata.core.errors import one_line_warning
-from holodata.core.workers import run_jobs
+from holodata.core.workers import InProcess, SpawnPool, run_jobs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -67,6 +67,22 @@ def _wait_for(predicate, seconds: float) -> bool:
 def test_results_in_order_failures_as_lines_and_progress_per_item(workers):
     seen = []
     done = run_jobs(math.sqrt, [4.0, -1.0, 9.0], workers, on_done=lambda i, r, e: seen.append(i))
+    assert done == [(2.0, None), (None, "ValueError: math domain error"), (3.0, None)]
+    assert sorted(seen) == [0, 1, 2]
+
+
+class LastFirst:
+    """An executor other than holo's two: in this process, the last item first (the contract allows any order)."""
+
+    def map(self, fn, items, done):
+        for i in reversed(range(len(items))):
+            InProcess().map(fn, [items[i]], lambda _, outcome, i=i: done(i, outcome))
+
+
+@pytest.mark.parametrize("executor", [InProcess(), SpawnPool(2), LastFirst()], ids=["in-process", "spawn", "other"])
+def test_an_executor_can_stand_in_for_the_worker_count(executor):
+    seen = []
+    done = run_jobs(math.sqrt, [4.0, -1.0, 9.0], executor, on_done=lambda i, r, e: seen.append(i))
     assert done == [(2.0, None), (None, "ValueError: math domain error"), (3.0, None)]
     assert sorted(seen) == [0, 1, 2]
 

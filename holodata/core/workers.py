@@ -10,11 +10,17 @@ start method, worker set-up, the parent-death guard, failure capture and progres
   retargeting) indefinitely.
 - Workers ignore SIGINT: Ctrl-C interrupts the parent only, which stops the workers and reports once.
 - A failing item becomes its one-line error and never stops the others.
+- Per-process state (models, solvers, loaded policies) is built lazily through `per_process`: once in each
+  process, on its first item, never in the parent on the workers' behalf.
+
+Where the items run is an `Executor`: `InProcess` or `SpawnPool` (what a worker count asks for), and the place
+a distributed executor plugs in, with the same contract, without any caller changing.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 import multiprocessing
 import os
 import pickle
@@ -25,12 +31,15 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import TypeVar
+from dataclasses import dataclass
+from typing import Protocol, TypeVar
 
 from holodata.core.errors import error_line
 
 T = TypeVar("T")
 R = TypeVar("R")
+# What one item gives: (result, None), or (None, its one-line error).
+Outcome = tuple[R | None, str | None]
 
 # PR_SET_PDEATHSIG from <linux/prctl.h>.
 _PR_SET_PDEATHSIG = 1
@@ -81,44 +90,93 @@ def _call(fn: Callable[[T], R], item: T) -> tuple[R | None, str | None]:
         return None, error_line(e)
 
 
-def run_jobs(fn: Callable[[T], R], items: Sequence[T], workers: int = 1, *,
+def per_process(maxsize: int = 4) -> Callable[[Callable[..., R]], Callable[..., R]]:
+    """Decorator: the function's result is built once per process and arguments, then reused by every item
+    that process runs (a model costs 0.1–0.3 s to build, an item often less). The arguments are the key: a
+    result built from a file that may change while the process lives takes the file's sha256 as well."""
+    return functools.lru_cache(maxsize=maxsize)
+
+
+class Executor(Protocol):
+    """Where the items of one batch run. The contract every executor keeps (and `run_jobs` relies on):
+
+    `map(fn, items, done)` calls `done(index, outcome)` in the calling process once per item, in any order, as
+    each finishes, and returns when all have; `fn(item)` runs wherever the executor puts it, so `fn` (a
+    module-level function or a `functools.partial` of one) and the items must be picklable; an exception in
+    `fn` is that item's one-line error; a worker that dies fails only its items; an interrupt in the caller
+    stops every worker before it propagates.
+    """
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], done: Callable[[int, Outcome], None]) -> None: ...
+
+
+@dataclass(frozen=True)
+class InProcess:
+    """Every item in the calling process, in order (`initializer` first)."""
+
+    initializer: Callable[[], object] | None = None
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], done: Callable[[int, Outcome], None]) -> None:
+        if self.initializer is not None:
+            self.initializer()
+        for i, item in enumerate(items):
+            done(i, _call(fn, item))
+
+
+@dataclass(frozen=True)
+class SpawnPool:
+    """`workers` spawned processes on this machine that die with this one; `initializer` (per-process set-up)
+    runs once in each before its first item."""
+
+    workers: int
+    initializer: Callable[[], object] | None = None
+
+    def map(self, fn: Callable[[T], R], items: Sequence[T], done: Callable[[int, Outcome], None]) -> None:
+        pool = ProcessPoolExecutor(min(self.workers, len(items)), mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_init_worker,
+                                   initargs=(os.getpid(), _picklable(warnings.formatwarning), self.initializer))
+        try:
+            futures = {pool.submit(_call, fn, item): i for i, item in enumerate(items)}
+            for fut in as_completed(futures):
+                try:
+                    outcome = fut.result()
+                except Exception as e:  # the worker itself died (e.g. killed for memory): the pool is broken
+                    outcome = None, error_line(e)
+                done(futures[fut], outcome)
+        except BaseException:
+            # Interrupted (Ctrl-C) or failed in this process: stop now rather than finish every queued item.
+            _stop(pool)
+            raise
+        pool.shutdown()
+
+
+def executor(workers: int | Executor, num_items: int, initializer: Callable[[], object] | None = None) -> Executor:
+    """`workers` itself when it is an executor; otherwise `SpawnPool` for more than one worker and item, else
+    `InProcess`."""
+    if not isinstance(workers, int):
+        return workers
+    if workers <= 1 or num_items <= 1:
+        return InProcess(initializer)
+    return SpawnPool(workers, initializer)
+
+
+def run_jobs(fn: Callable[[T], R], items: Sequence[T], workers: int | Executor = 1, *,
              on_done: Callable[[int, R | None, str | None], None] | None = None,
-             initializer: Callable[[], object] | None = None) -> list[tuple[R | None, str | None]]:
+             initializer: Callable[[], object] | None = None) -> list[Outcome]:
     """`fn(item)` for every item; returns (result, None) or (None, one-line error) per item, in order.
 
-    workers > 1 (and more than one item): in that many spawned processes, where `fn`, the items and
-    `initializer` (per-process set-up, run once in each worker) must be picklable; otherwise in this process.
+    workers: a count (more than one: that many spawned processes, where `fn`, the items and `initializer`
+    (per-process set-up, run once in each worker) must be picklable; otherwise this process), or an `Executor`.
     `on_done(index, result, error)` is called in this process as each item finishes (progress bars).
     """
-    results: list[tuple[R | None, str | None]] = [(None, None)] * len(items)
+    results: list[Outcome] = [(None, None)] * len(items)
 
-    def done(i: int, outcome: tuple[R | None, str | None]) -> None:
+    def done(i: int, outcome: Outcome) -> None:
         results[i] = outcome
         if on_done is not None:
             on_done(i, *outcome)
 
-    if workers <= 1 or len(items) <= 1:
-        if initializer is not None:
-            initializer()
-        for i, item in enumerate(items):
-            done(i, _call(fn, item))
-        return results
-    pool = ProcessPoolExecutor(min(workers, len(items)), mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_worker,
-                               initargs=(os.getpid(), _picklable(warnings.formatwarning), initializer))
-    try:
-        futures = {pool.submit(_call, fn, item): i for i, item in enumerate(items)}
-        for fut in as_completed(futures):
-            try:
-                outcome = fut.result()
-            except Exception as e:  # the worker itself died (e.g. killed for memory): the pool is broken
-                outcome = None, error_line(e)
-            done(futures[fut], outcome)
-    except BaseException:
-        # Interrupted (Ctrl-C) or failed in this process: stop now rather than finish every queued item.
-        _stop(pool)
-        raise
-    pool.shutdown()
+    executor(workers, len(items), initializer).map(fn, items, done)
     return results
 
 

@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 import time
 import zipfile
@@ -19,6 +18,7 @@ from holodata.core.contacts import ContactChecker
 from holodata.core.errors import HoloError
 from holodata.core.files import sha256_file
 from holodata.core.robot import RobotSpec, g1
+from holodata.core.workers import per_process
 from holodata.formats.human import HumanMotion, resample
 from holodata.formats.motion import DEFAULT_FPS, RobotMotion
 from holodata.retarget.config import RetargetConfig, check_config, config_path_for, load_config
@@ -78,7 +78,7 @@ def retargeter_for(config_path: str, robot_xml: str) -> tuple[Retargeter, Contac
     return _build_retargeter(config_path, sha256_file(config_path), robot_xml)
 
 
-@functools.lru_cache(maxsize=4)
+@per_process(maxsize=4)
 def _build_retargeter(config_path: str, config_sha256: str, robot_xml: str) -> tuple[Retargeter, ContactChecker]:
     spec = g1(robot_xml)
     config = load_config(config_path)
