@@ -9,9 +9,10 @@ import typer
 from rich.table import Table
 
 from holodata.core.errors import HoloError
-from holodata.core.files import atomic_write, writable_dir, writable_file
+from holodata.core.files import writable_dir, writable_file
 from holodata.core.robot import g1
-from holodata.score.scorer import UNITS, ScoreConfig, Scorer
+from holodata.score.scorer import ScoreConfig, Scorer
+from holodata.score.tables import error_row, write_histograms, write_parquet
 
 from .common import console, expand_inputs, fail, print_json, run_batch, stdout
 
@@ -45,8 +46,7 @@ def score(
     if plots is not None:
         writable_dir(plots)
     results = run_batch(files, scorer.score_file, "score", quiet=json_out)
-    rows = [r.as_dict() if r is not None else
-            {"file": str(f), "decision": "error", "reasons": [e], "score": math.nan} for f, r, e in results]
+    rows = [r.as_dict() if r is not None else error_row(f, e) for f, r, e in results]
     if out is not None:
         write_parquet(rows, out)
     if plots is not None:
@@ -57,50 +57,6 @@ def score(
         _print_table(rows)
     if any(r["decision"] == "error" for r in rows):
         raise typer.Exit(1)
-
-
-def write_parquet(rows: list[dict], path: Path) -> Path:
-    """One row per clip: file, decision, reasons (list of str), score, then every named score (float64,
-    null where a clip lacks it)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    names = _score_columns(rows)
-    columns = {
-        "file": pa.array([r["file"] for r in rows], pa.string()),
-        "decision": pa.array([r["decision"] for r in rows], pa.string()),
-        "reasons": pa.array([list(r["reasons"]) for r in rows], pa.list_(pa.string())),
-        "score": pa.array([r["score"] for r in rows], pa.float64()),
-    }
-    for name in names:
-        columns[name] = pa.array([r.get(name) for r in rows], pa.float64())
-    with atomic_write(path) as tmp:
-        pq.write_table(pa.table(columns), tmp)
-    return path
-
-
-def write_histograms(rows: list[dict], config: ScoreConfig, folder: Path) -> list[Path]:
-    """One PNG per score across the set (`holodata.render.plots.histogram`), warn and reject thresholds drawn."""
-    from holodata.render.plots import histogram, save_png
-
-    thresholds = config.thresholds()
-    names = [Path(r["file"]).stem for r in rows]
-    written = []
-    for name in ["score", *_score_columns(rows)]:
-        values = [r[name] if isinstance(r.get(name), float) else math.nan for r in rows]
-        if any(math.isfinite(v) for v in values):
-            lines = list(zip(("warn", "reject"), thresholds.get(name, ()), strict=False))
-            written.append(save_png(histogram(values, names, name, UNITS.get(name, ""), lines),
-                                    folder / f"{name}.png"))
-    return written
-
-
-def _score_columns(rows: list[dict]) -> list[str]:
-    fixed = {"file", "decision", "reasons", "score"}
-    names: dict[str, None] = {}
-    for r in rows:
-        names.update((k, None) for k in r if k not in fixed)
-    return list(names)
 
 
 def _print_table(rows: list[dict]) -> None:

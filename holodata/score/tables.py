@@ -1,0 +1,60 @@
+"""The scores of a set of clips as files: one Parquet table (a row per clip, a column per score) and one
+histogram per score (`holo score --out`, `--plots`)."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+from holodata.core.files import atomic_write
+from holodata.render.plots import histogram, save_png
+from holodata.score.scorer import UNITS, ScoreConfig
+
+
+def error_row(file: str | os.PathLike, error: str) -> dict:
+    """The row of a clip that could not be scored: decision `error`, the error as its reason, no score."""
+    return {"file": str(file), "decision": "error", "reasons": [error], "score": math.nan}
+
+
+def write_parquet(rows: list[dict], path: Path) -> Path:
+    """One row per clip: file, decision, reasons (list of str), score, then every named score (float64,
+    null where a clip lacks it)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    names = score_columns(rows)
+    columns = {
+        "file": pa.array([r["file"] for r in rows], pa.string()),
+        "decision": pa.array([r["decision"] for r in rows], pa.string()),
+        "reasons": pa.array([list(r["reasons"]) for r in rows], pa.list_(pa.string())),
+        "score": pa.array([r["score"] for r in rows], pa.float64()),
+    }
+    for name in names:
+        columns[name] = pa.array([r.get(name) for r in rows], pa.float64())
+    with atomic_write(path) as tmp:
+        pq.write_table(pa.table(columns), tmp)
+    return path
+
+
+def write_histograms(rows: list[dict], config: ScoreConfig, folder: Path) -> list[Path]:
+    """One PNG per score across the set (`holodata.render.plots.histogram`), warn and reject thresholds drawn."""
+    thresholds = config.thresholds()
+    names = [Path(r["file"]).stem for r in rows]
+    written = []
+    for name in ["score", *score_columns(rows)]:
+        values = [r[name] if isinstance(r.get(name), float) else math.nan for r in rows]
+        if any(math.isfinite(v) for v in values):
+            lines = list(zip(("warn", "reject"), thresholds.get(name, ()), strict=False))
+            written.append(save_png(histogram(values, names, name, UNITS.get(name, ""), lines),
+                                    folder / f"{name}.png"))
+    return written
+
+
+def score_columns(rows: list[dict]) -> list[str]:
+    """The named scores of `rows`, in the order they first appear."""
+    fixed = {"file", "decision", "reasons", "score"}
+    names: dict[str, None] = {}
+    for r in rows:
+        names.update((k, None) for k in r if k not in fixed)
+    return list(names)
