@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import typer
 from rich.console import Console
@@ -43,14 +44,22 @@ def progress(quiet: bool = False) -> Progress:
     )
 
 
+@contextlib.contextmanager
+def counted(description: str, total: int | None, quiet: bool = False) -> Iterator[Callable[..., None]]:
+    """A progress bar of `total` items; yields the callback that counts one item done (whatever it is passed,
+    so it serves as any stage's `on_done`)."""
+    with progress(quiet) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda *_: bar.advance(task)
+
+
 def run_batch(items: Sequence, fn: Callable, description: str, quiet: bool = False) -> list[tuple]:
     """Apply `fn` to each item with a progress bar; a failing item is recorded, never fatal.
 
     Returns (item, result, error_line_or_None) per item, in order.
     """
-    with progress(quiet) as bar:
-        task = bar.add_task(description, total=len(items))
-        done = run_jobs(fn, items, on_done=lambda *_: bar.advance(task))
+    with counted(description, len(items), quiet) as tick:
+        done = run_jobs(fn, items, on_done=tick)
     return [(item, result, error) for item, (result, error) in zip(items, done, strict=True)]
 
 

@@ -14,7 +14,7 @@ from rich.table import Table
 from holodata.core.errors import HoloError
 from holodata.core.files import writable_dir
 
-from .common import console, fail, print_json, progress, stdout
+from .common import console, counted, fail, print_json, stdout
 
 
 def _fmt(value, digits: int) -> str:
@@ -84,14 +84,12 @@ def eval_(
     if not clips:
         fail(HoloError(motions, "no clips to evaluate"))
     start = time.perf_counter()
-    with progress(json_out) as bar:
-        task = bar.add_task("eval", total=len(clips))
-        result = evaluate(clips, settings, workers=workers, on_done=lambda _: bar.advance(task))
+    with counted("eval", len(clips), json_out) as tick:
+        result = evaluate(clips, settings, workers=workers, on_done=tick)
     seconds = time.perf_counter() - start  # reported, never written: the same clips give the same tables
     summary = write_outputs(result, settings, out, selection.missing)
-    with progress(json_out or not result.videos) as bar:
-        task = bar.add_task("videos", total=len(result.videos))
-        skipped = render_videos(result, settings, out, workers=workers, on_done=lambda _: bar.advance(task))
+    with counted("videos", len(result.videos), json_out or not result.videos) as tick:
+        skipped = render_videos(result, settings, out, workers=workers, on_done=tick)
     if skipped:
         console.print(f"[yellow]warning:[/yellow] videos skipped: {escape(skipped)}", highlight=False,
                       soft_wrap=True)

@@ -12,7 +12,7 @@ from rich.table import Table
 from holodata.core.errors import HoloError
 from holodata.pipeline import PipelineConfig, RunSummary, Source, collect_jobs, load_pipeline, run_pipeline
 
-from .common import console, fail, print_json, progress, stdout
+from .common import console, counted, fail, print_json, stdout
 
 # `--data DIR` folders of the shared sample layout → catalog dataset and licence.
 SAMPLE_SOURCES = {
@@ -70,9 +70,8 @@ def demo(
 def _run(config: PipelineConfig, json_out: bool) -> None:
     try:
         total = len(collect_jobs(config))
-        with progress(quiet=json_out) as bar:
-            task = bar.add_task("clips", total=total)
-            summary = run_pipeline(config, on_clip=lambda o: bar.advance(task))
+        with counted("clips", total, json_out) as tick:
+            summary = run_pipeline(config, on_clip=tick)
     except HoloError as e:
         fail(e)
     if json_out:

@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata.core.inputs import output_clashes
-from holodata.core.workers import run_jobs
-from holodata.retarget.clip import retarget_file
+from holodata.retarget.clip import retarget_files
 
-from .common import console, expand_inputs, print_json, progress, stdout
+from .common import console, counted, expand_inputs, print_json, stdout
 
 JSON_KEYS = ("file", "ok", "skipped", "frames", "seconds", "frames_per_s", "ik_frames_per_s", "mean_err_mm",
              "max_err_mm", "limit_violations", "max_penetration_m", "self_collision_frames", "out", "error")
@@ -39,17 +36,8 @@ def retarget(
     Example: holo retarget ../shared/data/amass ../shared/data/bvh --out out/robot --workers 2 --json
     """
     files = expand_inputs(src, (".npz", ".bvh"))
-    clashes = output_clashes(files, out)
-    rows: list[dict | None] = [{"file": str(f), "ok": False, "error": str(clashes[f])} if f in clashes else None
-                               for f in files]
-    todo = [i for i, r in enumerate(rows) if r is None]
-    one = functools.partial(retarget_file, out_dir=str(out), config=str(config) if config else None,
-                            robot_xml=robot_xml, resume=not force)
-    with progress(quiet=json_out) as bar:
-        task = bar.add_task("retarget", total=len(todo))
-        done = run_jobs(one, [str(files[i]) for i in todo], workers, on_done=lambda *_: bar.advance(task))
-    for i, (row, error) in zip(todo, done, strict=True):
-        rows[i] = row or {"file": str(files[i]), "ok": False, "error": error}
+    with counted("retarget", len(files), json_out) as tick:
+        rows = retarget_files(files, out, config, robot_xml, resume=not force, workers=workers, on_done=tick)
     rows = [{k: r[k] for k in JSON_KEYS if k in r} for r in rows]
     if json_out:
         print_json(rows)

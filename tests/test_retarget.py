@@ -22,7 +22,7 @@ from holodata.core.robot import g1
 from holodata.formats.holonpz import read_holomotion_npz
 from holodata.formats.human import HumanMotion, resample, save_human, trim
 from holodata.ingest.importer import import_file
-from holodata.retarget.clip import drop_reference_frames, retarget, retarget_file
+from holodata.retarget.clip import drop_reference_frames, retarget, retarget_file, retarget_files
 from holodata.retarget.config import CONFIG_DIR, ContactSettings, check_config, config_path_for, load_config
 from holodata.retarget.rest import align_quat
 from holodata.retarget.solver import Retargeter
@@ -328,6 +328,18 @@ def test_cli_process_pool_then_resume_skips_everything(tmp_path):
 
 
 # --- pure helpers --------------------------------------------------------------------------------------------
+
+
+def test_a_batch_refuses_a_second_input_of_one_stem_and_goes_on_past_a_bad_one(tmp_path):
+    first, second = tmp_path / "d1" / "a.npz", tmp_path / "d2" / "a.npz"
+    for f in (first, second):
+        f.parent.mkdir()
+        f.write_bytes(b"not an npz")
+    seen = []
+    rows = retarget_files([first, second], tmp_path / "out", on_done=lambda i, row, error: seen.append(i))
+    assert [r["ok"] for r in rows] == [False, False] and sorted(seen) == [0, 1]
+    assert "would overwrite" not in rows[0]["error"] and str(first) in rows[1]["error"]
+    assert "would overwrite" in rows[1]["error"] and not (tmp_path / "out").exists()
 
 
 def test_dead_band_holds_still_then_drags_at_the_tolerance():

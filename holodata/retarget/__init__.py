@@ -18,5 +18,6 @@ Pipeline of one clip (every frame 50 fps, world frame Z-up, m, rad, quaternions 
 4. `report.retarget_report`: key-body error against the scaled human targets, foot-contact error, joint-limit
    violations, floor penetration, self-collision, jerk.
 
-`clip` runs the steps on one `HumanMotion` (`retarget`) or one file, resumable (`retarget_file`).
+`clip` runs the steps on one `HumanMotion` (`retarget`), one file, resumable (`retarget_file`), or a batch of
+files in worker processes (`retarget_files`).
 """

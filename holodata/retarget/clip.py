@@ -1,12 +1,15 @@
-"""One clip: retarget a `HumanMotion` in memory (`retarget`), or a file to a HoloMotion NPZ with resume
-(`retarget_file`).
+"""Clips: retarget a `HumanMotion` in memory (`retarget`), a file to a HoloMotion NPZ with resume
+(`retarget_file`), or a batch of files over worker processes (`retarget_files`).
 """
 
 from __future__ import annotations
 
+import functools
 import json
+import os
 import time
 import zipfile
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -17,8 +20,9 @@ from holodata.core import stamps
 from holodata.core.contacts import ContactChecker
 from holodata.core.errors import HoloError
 from holodata.core.files import sha256_file
+from holodata.core.inputs import output_clashes
 from holodata.core.robot import RobotSpec, g1
-from holodata.core.workers import per_process
+from holodata.core.workers import Executor, per_process, run_jobs
 from holodata.formats.human import HumanMotion, resample
 from holodata.formats.motion import DEFAULT_FPS, RobotMotion
 from holodata.retarget.config import RetargetConfig, check_config, config_path_for, load_config
@@ -184,6 +188,31 @@ def retarget_file(src: str | Path, out_dir: str | Path, config: str | Path | Non
     frames = result.report["frames"]
     return {**row, **_summary(result.report), "seconds": seconds, "frames_per_s": frames / seconds,
             "ik_frames_per_s": frames / result.ik_seconds if result.ik_seconds > 0 else None}
+
+
+def retarget_files(files: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
+                   config: str | os.PathLike | None = None, robot_xml: str | None = None, resume: bool = True,
+                   workers: int | Executor = 1, on_done: Callable[..., None] | None = None) -> list[dict]:
+    """`retarget_file` for every input, in `workers` processes: one row per input, in order. An input whose
+    output would overwrite another's (or the input itself) is refused before anything is written; it and an
+    input that fails get a row with `ok` False and the one-line `error`, and stop nothing else. `on_done` is
+    called once per input as its row is known (progress bars)."""
+    files = [Path(f) for f in files]
+    clashes = output_clashes(files, Path(out_dir))
+    rows: list[dict | None] = [None] * len(files)
+    for i, f in enumerate(files):
+        if f in clashes:
+            rows[i] = {"file": str(f), "ok": False, "error": str(clashes[f])}
+            if on_done is not None:
+                on_done(i, None, rows[i]["error"])
+    todo = [i for i, row in enumerate(rows) if row is None]
+    one = functools.partial(retarget_file, out_dir=str(out_dir), config=None if config is None else str(config),
+                            robot_xml=robot_xml, resume=resume)
+    done = run_jobs(one, [str(files[i]) for i in todo], workers,
+                    on_done=None if on_done is None else lambda k, row, error: on_done(todo[k], row, error))
+    for i, (row, error) in zip(todo, done, strict=True):
+        rows[i] = row or {"file": str(files[i]), "ok": False, "error": error}
+    return rows
 
 
 def _summary(report: dict) -> dict:
