@@ -73,15 +73,9 @@ def _show_catalog(path: Path, json_out: bool) -> None:
 
 def _show_db(path: Path, json_out: bool) -> None:
     with MotionDB(path) as db:
-        by_source: dict[str, list] = {}
-        for c in db.clips:
-            e = by_source.setdefault(c.source, [0, 0, 0.0])
-            e[0] += 1
-            e[1] += c.length
-            e[2] += c.duration_s / 3600
         info = {"db": str(path), "clips": db.num_clips, "frames": db.num_frames, "hours": db.duration_s / 3600,
                 "shards": len(db.shard_files), "bodies_stored": db.has_bodies,
-                "sources": {k: {"clips": v[0], "frames": v[1], "hours": v[2]} for k, v in sorted(by_source.items())}}
+                "sources": {k: vars(v) for k, v in sorted(db.source_totals().items())}}
     if json_out:
         print_json(info)
         return

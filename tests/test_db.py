@@ -172,6 +172,11 @@ def test_source_mix_and_clip_weights(tmp_path):
     assert "dataset_id" not in read_manifest(db_dir)
     with MotionDB(db_dir) as db:
         assert db.sources() == {"amass": 4, "lafan1": 1}
+        totals = db.source_totals()
+        assert (totals["amass"].clips, totals["amass"].frames, totals["lafan1"].frames) == (4, 1300, 1000)
+        assert totals["lafan1"].hours == pytest.approx(1000 / db.clips[-1].fps / 3600)
+        shown = json.loads(runner.invoke(app, ["catalog", "show", str(db_dir), "--json"]).stdout.splitlines()[-1])
+        assert shown["sources"] == {k: vars(v) for k, v in totals.items()}
         src = np.array([c.source for c in db.clips])
         p = db.window_probabilities(300, source_weights={"amass": 1.0, "lafan1": 1.0})
         assert p[src == "amass"].sum() == pytest.approx(0.5) and p[src == "lafan1"].sum() == pytest.approx(0.5)

@@ -77,6 +77,15 @@ class ClipInfo:
         return None if value is None else str(value)
 
 
+@dataclass(frozen=True)
+class SourceTotals:
+    """What a database holds of one source dataset."""
+
+    clips: int
+    frames: int
+    hours: float
+
+
 def read_manifest(db_dir: str | os.PathLike) -> dict:
     """The parsed `manifest.json` of a database folder (one-line `HoloError` when absent or broken)."""
     path = Path(db_dir) / MANIFEST
@@ -207,9 +216,14 @@ class MotionDB:
 
     def sources(self) -> dict[str, int]:
         """Clips per source dataset (from each clip's `source_dataset` metadata)."""
-        out: dict[str, int] = {}
+        return {source: totals.clips for source, totals in self.source_totals().items()}
+
+    def source_totals(self) -> dict[str, SourceTotals]:
+        """Clips, frames and hours per source dataset, in the order the sources first appear."""
+        out: dict[str, SourceTotals] = {}
         for c in self.clips:
-            out[c.source] = out.get(c.source, 0) + 1
+            t = out.get(c.source, SourceTotals(0, 0, 0.0))
+            out[c.source] = SourceTotals(t.clips + 1, t.frames + c.length, t.hours + c.duration_s / 3600)
         return out
 
     def clip_info(self, clip: int | str) -> ClipInfo:
