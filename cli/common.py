@@ -29,8 +29,9 @@ def fail(err: Exception, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-def progress(quiet: bool = False) -> Progress:
-    """A rich progress bar with counts and ETA, on stderr so `--json` stdout stays clean."""
+def progress(quiet: bool = False, info: bool = False) -> Progress:
+    """A rich progress bar with counts and ETA, on stderr so `--json` stdout stays clean; `info` adds a
+    column showing each task's `info` field (e.g. the latest metrics)."""
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -38,6 +39,7 @@ def progress(quiet: bool = False) -> Progress:
         TimeElapsedColumn(),
         TextColumn("eta"),
         TimeRemainingColumn(),
+        *([TextColumn("{task.fields[info]}")] if info else []),
         console=console,
         disable=quiet or not sys.stderr.isatty(),
         transient=False,

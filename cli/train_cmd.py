@@ -9,9 +9,10 @@ from typing import Annotated
 
 import typer
 
+from holodata.core.config import dataclass_from_dict
 from holodata.core.errors import HoloError
 
-from .common import console, fail, print_json
+from .common import console, fail, print_json, progress
 
 # Without a terminal (nohup, CI) the progress bar is off; print a line every this many iterations.
 LOG_EVERY = 10
@@ -48,7 +49,7 @@ def train(
 
     Example: torchrun --nproc_per_node 2 -m holo_cli.app train --db out/db --out runs/walk2
     """
-    from holotrain.train import Trainer, load_config, open_source, resume_config
+    from holotrain.train import TrainConfig, Trainer, load_config, open_source, resume_config
 
     try:
         overrides = {k: v for k, v in (("iterations", iterations), ("seed", seed)) if v is not None}
@@ -58,8 +59,9 @@ def train(
             if out is not None and out.resolve() != resume.resolve():
                 raise HoloError(out, "--out must be the resumed run directory (or left out)")
             out = resume
-            cfg = resume_config(resume)
-            cfg = type(cfg).from_dict({**cfg.to_dict(), **overrides, **({"db": str(db.resolve())} if db else {})})
+            if db is not None:
+                overrides["db"] = str(db.resolve())
+            cfg = dataclass_from_dict(TrainConfig, overrides, base=resume_config(resume))
         else:
             if db is None or out is None:
                 raise HoloError(None, "--db and --out are required (or --resume RUN_DIR)")
@@ -70,7 +72,7 @@ def train(
             # Absolute, so that the run can be resumed from any working folder.
             cfg = load_config(config, **overrides, db=str(db.resolve()))
             if envs is not None:
-                cfg = type(cfg).from_dict({**cfg.to_dict(), "env": {**cfg.to_dict()["env"], "num_envs": envs}})
+                cfg = dataclass_from_dict(TrainConfig, {"env": {"num_envs": envs}}, base=cfg)
         if out.exists() and not out.is_dir():
             raise HoloError(out, "is a file, not a run directory")
         cfg.validate()  # before the database is opened or anything is built or written
@@ -91,19 +93,8 @@ def _line(m: dict) -> str:
 
 def _run(trainer, iterations: int, quiet: bool, max_seconds: float | None) -> dict:
     """Train with progress output; returns the run's last metrics, checkpoint and learning curve."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
     tty = sys.stderr.isatty() and not quiet and trainer.rank == 0
-    bar = Progress(TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   TimeRemainingColumn(), TextColumn("{task.fields[info]}"), console=console, disable=not tty)
-    with bar:
+    with progress(not tty, info=True) as bar:
         task = bar.add_task("train", total=iterations, completed=trainer.iteration, info="")
 
         def report(m: dict) -> None:

@@ -16,7 +16,6 @@ Layout of a run folder:
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import os
@@ -24,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from holodata.core.config import read_toml
+from holodata.core.config import dataclass_from_dict, read_toml
 from holodata.core.errors import HoloError, error_line
 from holodata.core.files import sha256_file, write_text_atomic
 from holodata.core.inputs import expand_inputs
@@ -78,30 +77,22 @@ class PipelineConfig:
 
 
 def load_pipeline(path: str | os.PathLike) -> PipelineConfig:
-    """Read a pipeline TOML (keys mirror `PipelineConfig`; `[[sources]]` tables mirror `Source`)."""
+    """Read a pipeline TOML (keys mirror `PipelineConfig`; `[[sources]]` tables mirror `Source`, whose `paths`
+    may be one string); paths are taken relative to the file's folder."""
     path = Path(path)
     doc = read_toml(path)
     base = path.parent
-    src_fields = {f.name for f in dataclasses.fields(Source)}
-    sources = []
-    for i, s in enumerate(doc.pop("sources", [])):
-        unknown = set(s) - src_fields
-        if unknown or "name" not in s or "paths" not in s:
-            raise HoloError(path, f"sources[{i}] needs 'name' and 'paths' (unknown keys: {sorted(unknown)})")
-        paths = tuple(str(base / p) for p in ([s["paths"]] if isinstance(s["paths"], str) else s["paths"]))
-        sources.append(Source(**{**s, "paths": paths}))
+    sources = doc.pop("sources", [])
     if not sources:
         raise HoloError(path, "no [[sources]] given")
-    cfg_fields = {f.name for f in dataclasses.fields(PipelineConfig)}
-    unknown = set(doc) - cfg_fields
-    if unknown:
-        raise HoloError(path, f"unknown keys {sorted(unknown)} (known: {sorted(cfg_fields)})")
+    for s in sources:
+        if isinstance(s, dict) and "paths" in s:
+            s["paths"] = [str(base / p) for p in ([s["paths"]] if isinstance(s["paths"], str) else s["paths"])]
     for key in ("retarget_config", "score_config"):
         if doc.get(key):
             doc[key] = str(base / doc[key])
-    if "pack_decisions" in doc:
-        doc["pack_decisions"] = tuple(doc["pack_decisions"])
-    return PipelineConfig(out=base / doc.pop("out", "out"), sources=tuple(sources), **doc)
+    doc.update(out=base / doc.get("out", "out"), sources=sources)
+    return dataclass_from_dict(PipelineConfig, doc, path=path)
 
 
 @dataclass(frozen=True)

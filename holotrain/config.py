@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
+from holodata.core.config import dataclass_from_dict
 from holodata.core.robot import FOOT_BODIES, KEY_BODIES
 
 # Observation layout of the report's Table "Observation design": proprioception first
@@ -108,9 +108,5 @@ class PolicyConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> PolicyConfig:
-        """Inverse of `dataclasses.asdict`; unknown keys raise TypeError."""
-        d = dict(d)
-        for f in dataclasses.fields(cls):
-            if f.name in d and isinstance(d[f.name], list):
-                d[f.name] = tuple(d[f.name])
-        return cls(**d)
+        """Inverse of `dataclasses.asdict`; unknown keys raise HoloError."""
+        return dataclass_from_dict(cls, d)

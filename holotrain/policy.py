@@ -251,7 +251,7 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
         raise HoloError(path, "not a policy checkpoint (needs 'config' and 'model' entries)")
     try:
         cfg = PolicyConfig.from_dict(ckpt["config"])
-    except (TypeError, ValueError) as e:
+    except (HoloError, TypeError, ValueError) as e:
         raise HoloError(path, f"bad policy config: {e}") from None
     policy = Policy(cfg)
     try:

@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import tomllib
 import torch
 import torch.distributed as dist
 
+from holodata.core.config import dataclass_from_dict, read_toml
 from holodata.core.errors import HoloError
 from holodata.core.files import atomic_write, write_text_atomic
 from holotrain import ppo
@@ -115,45 +115,15 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         """Preset defaults overridden by `d` (nested tables for ppo, policy, env); bad keys raise HoloError."""
-        d = dict(d)
-        base = cls.preset_named(d.get("preset", "compact")).to_dict()
-        merged = _merge(base, d, "")
         try:
-            return cls(
-                **{k: v for k, v in merged.items() if k not in ("ppo", "policy", "env")},
-                ppo=ppo.PPOConfig(**_tuples(merged["ppo"])),
-                policy=PolicyConfig.from_dict(merged["policy"]),
-                env=EnvConfig.from_dict(merged["env"]),
-            )
+            return dataclass_from_dict(cls, d, base=cls.preset_named(d.get("preset", "compact")))
         except (TypeError, ValueError) as e:
             raise HoloError(None, f"bad training config: {e}") from None
 
 
-def _merge(base: dict, over: dict, where: str) -> dict:
-    """Recursive dict update that refuses keys the base does not have (typos would be silently ignored)."""
-    out = dict(base)
-    for k, v in over.items():
-        if k not in base:
-            raise HoloError(None, f"unknown config key '{where}{k}'")
-        out[k] = _merge(base[k], v, f"{where}{k}.") if isinstance(base[k], dict) else v
-    return out
-
-
-def _tuples(d: dict) -> dict:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-
-
 def load_config(path: str | os.PathLike | None = None, **overrides) -> TrainConfig:
     """A TOML file (optional) over its preset, then keyword overrides (top-level keys)."""
-    d: dict = {}
-    if path is not None:
-        try:
-            d = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise HoloError(path, "config file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise HoloError(path, f"not valid TOML ({e})") from None
-    return TrainConfig.from_dict({**d, **overrides})
+    return TrainConfig.from_dict({**(read_toml(path) if path is not None else {}), **overrides})
 
 
 def to_toml(d: dict, prefix: str = "") -> str:

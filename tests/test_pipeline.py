@@ -104,7 +104,7 @@ def test_bad_pipeline_files_are_refused(tmp_path):
     result = runner.invoke(app, ["run", str(bad)])
     assert result.exit_code == 1 and "no [[sources]]" in result.output
     bad.write_text('out = "x"\nbogus = 1\n[[sources]]\nname = "a"\npaths = ["."]\n')
-    assert "unknown keys ['bogus']" in runner.invoke(app, ["run", str(bad)]).output
+    assert "unknown config key 'bogus'" in runner.invoke(app, ["run", str(bad)]).output
 
 
 def test_a_run_that_packs_nothing_says_so_and_names_no_database(tmp_path):

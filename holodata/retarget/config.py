@@ -11,12 +11,14 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from holodata.core.config import read_toml
+from holodata.core.config import check_keys, dataclass_from_dict, read_toml
 from holodata.core.errors import HoloError
 from holodata.core.robot import RobotSpec
 from holodata.formats.human import HumanMotion
 
 CONFIG_DIR = Path(__file__).parent / "configs"
+# The tables of a mapping file: [[body]] entries, [ik], [contact] and [collision] (groups and their pairs).
+_FILE_KEYS = ("skeleton", "body", "ik", "contact", "collision")
 ANCHORS = ("root", "rigid", "bone")
 
 
@@ -104,33 +106,23 @@ def config_path_for(skeleton: str) -> Path:
     return path
 
 
-def _fields(cls, table: dict, path, where: str) -> dict:
-    names = set(cls.__dataclass_fields__)
-    unknown = sorted(set(table) - names)
-    if unknown:
-        raise HoloError(path, f"unknown key {unknown[0]!r} in {where}")
-    return table
-
-
 def load_config(path: str | Path) -> RetargetConfig:
     """Read and check a TOML mapping configuration (structure only; `check_config` checks names)."""
     path = Path(path)
     raw = read_toml(path)
     raw_bytes = path.read_bytes()
+    check_keys(raw, _FILE_KEYS, path)
     try:
-        bodies = []
-        for i, b in enumerate(raw.get("body", [])):
-            b = dict(_fields(BodyMap, b, path, f"[[body]] #{i + 1}"))
-            bodies.append(BodyMap(**b))
-        ik = IKSettings(**_fields(IKSettings, raw.get("ik", {}), path, "[ik]"))
+        bodies = [dataclass_from_dict(BodyMap, b, path=path, where=f"body[{i}]")
+                  for i, b in enumerate(raw.get("body", []))]
+        ik = dataclass_from_dict(IKSettings, raw.get("ik", {}), path=path, where="ik")
         c = dict(raw["contact"])
-        if "pivot_forward_m" in c:
-            c["pivot_forward_m"] = tuple(float(x) for x in c["pivot_forward_m"])
-        contact = ContactSettings(
-            joints=(tuple(c.pop("joints_left")), tuple(c.pop("joints_right"))),
-            robot=(c.pop("robot_left"), c.pop("robot_right")),
-            **_fields(ContactSettings, c, path, "[contact]"))
-        col = dict(raw.get("collision", {}))
+        # The file names each side's joints and foot; the settings hold them as (left, right) pairs.
+        sides = {"joints": (c.pop("joints_left"), c.pop("joints_right")), "robot": (c.pop("robot_left"),
+                                                                                   c.pop("robot_right"))}
+        check_keys(c, [k for k in ContactSettings.__dataclass_fields__ if k not in sides], path, "contact")
+        contact = dataclass_from_dict(ContactSettings, {**c, **sides}, path=path, where="contact")
+        col = dict(raw.get("collision", {}))  # group name → its bodies, and `pairs` of group names
         pairs = tuple(tuple(p) for p in col.pop("pairs", ()))
         groups = {k: tuple(v) for k, v in col.items()}
         skeleton = str(raw["skeleton"])

@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 
 from holodata.core import rotations as rot
-from holodata.core.config import read_toml
+from holodata.core.config import dataclass_from_toml
 from holodata.core.contacts import ContactChecker
 from holodata.core.errors import HoloError
 from holodata.core.robot import RobotSpec, g1
@@ -119,26 +119,11 @@ class ScoreConfig:
     @classmethod
     def from_toml(cls, path: str | Path) -> ScoreConfig:
         """Load a TOML file whose top-level keys are field names; pairs are written `[warn, reject]`."""
-        path = Path(path)
-        raw = read_toml(path)
-        defaults = cls()
-        unknown = sorted(set(raw) - {f.name for f in dataclasses.fields(cls)})
-        if unknown:
-            raise HoloError(path, f"unknown score setting(s) {', '.join(unknown)}")
-        values = {}
-        for key, value in raw.items():
-            default = getattr(defaults, key)
-            if isinstance(default, tuple):
-                if not (isinstance(value, list) and len(value) == 2 and value[0] <= value[1]):
-                    raise HoloError(path, f"{key} must be [warn, reject] with warn ≤ reject, got {value!r}")
-                value = (float(value[0]), float(value[1]))
-            elif isinstance(default, bool):
-                if not isinstance(value, bool):
-                    raise HoloError(path, f"{key} must be true or false, got {value!r}")
-            elif not isinstance(value, (int, float)) or isinstance(value, bool):
-                raise HoloError(path, f"{key} must be a number, got {value!r}")
-            values[key] = value
-        return cls(**values)
+        config = dataclass_from_toml(cls, path)
+        for key, (warn, reject) in config.thresholds().items():
+            if warn > reject:
+                raise HoloError(path, f"{key} must be [warn, reject] with warn ≤ reject, got [{warn}, {reject}]")
+        return config
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from holodata.core.config import dataclass_from_dict
+
 
 @dataclass(frozen=True)
 class ObservationConfig:
@@ -170,11 +172,5 @@ class EnvConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> EnvConfig:
-        """Inverse of `to_dict` (lists from JSON/TOML become tuples); unknown keys raise TypeError."""
-        subs = {"obs": ObservationConfig, "rewards": RewardConfig, "terminations": TerminationConfig,
-                "randomization": RandomizationConfig}
-        d = dict(d)
-        for key, sub in subs.items():
-            if key in d:
-                d[key] = sub(**{k: tuple(v) if isinstance(v, list) else v for k, v in d[key].items()})
-        return cls(**d)
+        """Inverse of `to_dict` (lists from JSON/TOML become tuples); unknown keys raise HoloError."""
+        return dataclass_from_dict(cls, d)
