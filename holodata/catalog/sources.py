@@ -83,7 +83,7 @@ def load_sources(catalog_dir: str | os.PathLike | None = None,
     paths = _local_paths(Path(local))
     out: dict[str, Source] = {}
     for f in files:
-        doc = _read_toml(f)
+        doc = read_toml(f)
         suite = doc.get("suite")
         entries = doc.get("source")
         if not isinstance(suite, str) or not isinstance(entries, list):
@@ -104,11 +104,7 @@ def load_sources(catalog_dir: str | os.PathLike | None = None,
 def _local_paths(path: Path) -> dict[str, Path]:
     if not path.is_file():
         return {}
-    paths = _read_toml(path).get("paths", {})
+    paths = read_toml(path).get("paths", {})
     if not isinstance(paths, dict) or not all(isinstance(v, str) for v in paths.values()):
         raise HoloError(path, "[paths] must map source ids to folder names")
     return {k: Path(v).expanduser() for k, v in paths.items()}
-
-
-def _read_toml(path: Path) -> dict:
-    return read_toml(path)
