@@ -185,18 +185,7 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
     # writes them again instead of keeping them.
     damaged = shard_problems(db, old) if old is not None else []
     if append and old is not None:
-        if not old_holo:
-            raise HoloError(db, "was not written by holo pack, so --append cannot extend it; "
-                            "pack its clips again without --append")
-        if old_holo["params"].get("format") != PACK_FORMAT:
-            raise HoloError(db, f"was packed in format {old_holo['params'].get('format')}, this holo writes "
-                            f"{PACK_FORMAT}; pack its clips again without --append")
-        if old_holo["params"] != params:
-            raise HoloError(db, f"was packed with {_options_text(old_holo['params'])}; "
-                            f"--append needs the same options")
-        if damaged:
-            raise corruption_error(damaged, "--append does not build on a damaged database: restore the shard, "
-                                            "or pack all its clips again without --append")
+        _check_appendable(db, old_holo, params, damaged)
     if not append:
         old_holo = old_holo if old_holo and old_holo["params"] == params else None
 
@@ -228,7 +217,57 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
         _remove_unlisted(db, old)
         return _result(db, old, rejected, written=(), up_to_date=True)
 
-    # Check the clips that are neither packed nor rejected already with the same bytes.
+    lengths = _checked_lengths(inputs, old_clips, old_rejects, trusted, validate, spec, rejected, record_rejects,
+                               progress)
+
+    new_keys = sorted(k for k in lengths if k not in kept)
+    if not new_keys and not kept:
+        return PackResult(db, (), tuple(rejected.values()), (), (), up_to_date=False)
+    first_id = 1 + max((int(c.get("motion_key_id", -1)) for c in kept.values()), default=-1)
+    entries = [_Entry(first_id + i, k, inputs[k].sha256, lengths[k], inputs[k].path)
+               for i, k in enumerate(new_keys)]
+    bytes_per_frame = 4 * sum(int(np.prod(_tail(a, spec))) for a in array_names(with_bodies))
+    groups = _group(entries, shard_bytes, bytes_per_frame)
+
+    shard_dir = db / SHARD_DIR
+    make_dir(shard_dir)
+    # A group whose shard is already on disk (same signature: same clips, bytes and options) keeps it.
+    existing = _existing_signatures(shard_dir, skip={p.name for p, _ in damaged})
+    signatures = [_signature(params, source, g) for g in groups]
+    names = _shard_names([existing.get(sig) for sig in signatures], old)
+    written, new_shards = _write_shards(shard_dir, groups, signatures, names, existing, old, params, spec, source,
+                                        progress)
+
+    validated = validate and (not kept or bool((old_holo or {}).get("validated")))
+    manifest = _manifest(old if append else None, new_shards, params, shard_bytes, spec, record,
+                         record_rejects, {k: inputs[k] for k in new_keys}, source, validated)
+    _write_manifest(db, manifest)
+    _remove_unlisted(db, manifest)
+    return _result(db, manifest, rejected, written=tuple(written), up_to_date=False)
+
+
+def _check_appendable(db: Path, old_holo: dict | None, params: dict, damaged: list[tuple[Path, str]]) -> None:
+    """Refuse to append to a database holo did not write, wrote in another format or with other options, or
+    whose shards are damaged."""
+    if not old_holo:
+        raise HoloError(db, "was not written by holo pack, so --append cannot extend it; "
+                        "pack its clips again without --append")
+    if old_holo["params"].get("format") != PACK_FORMAT:
+        raise HoloError(db, f"was packed in format {old_holo['params'].get('format')}, this holo writes "
+                        f"{PACK_FORMAT}; pack its clips again without --append")
+    if old_holo["params"] != params:
+        raise HoloError(db, f"was packed with {_options_text(old_holo['params'])}; "
+                        f"--append needs the same options")
+    if damaged:
+        raise corruption_error(damaged, "--append does not build on a damaged database: restore the shard, "
+                                        "or pack all its clips again without --append")
+
+
+def _checked_lengths(inputs: dict[str, _Input], old_clips: dict, old_rejects: dict, trusted: bool, validate: bool,
+                     spec: RobotSpec, rejected: dict[str, Rejected], record_rejects: dict,
+                     progress: Progress) -> dict[str, int]:
+    """Frames per accepted clip. A clip packed (`trusted`) or rejected before with the same bytes keeps that
+    verdict; the others are checked now, and their rejections are added to `rejected` and `record_rejects`."""
     lengths: dict[str, int] = {}
     todo = []
     for key, inp in inputs.items():
@@ -254,32 +293,30 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
             record_rejects[inp.motion_key] = {"motion_key": inp.motion_key, "file": str(inp.path),
                                               "sha256": inp.sha256, "reason": reason, "validated": validate}
         progress("check", n + 1, len(todo))
+    return lengths
 
-    new_keys = sorted(k for k in lengths if k not in kept)
-    if not new_keys and not kept:
-        return PackResult(db, (), tuple(rejected.values()), (), (), up_to_date=False)
-    first_id = 1 + max((int(c.get("motion_key_id", -1)) for c in kept.values()), default=-1)
-    entries = [_Entry(first_id + i, k, inputs[k].sha256, lengths[k], inputs[k].path)
-               for i, k in enumerate(new_keys)]
-    bytes_per_frame = 4 * sum(int(np.prod(_tail(a, spec))) for a in array_names(with_bodies))
-    groups = _group(entries, shard_bytes, bytes_per_frame)
 
-    shard_dir = db / SHARD_DIR
-    make_dir(shard_dir)
-    existing = _existing_signatures(shard_dir, skip={p.name for p, _ in damaged})
-    listed = {Path(s["file"]).name for s in (old or {}).get("hdf5_shards", [])}
-    old_sha = {Path(s["file"]).name: s for s in (old or {}).get("hdf5_shards", []) if "sha256" in s}
-    signatures = [_signature(params, source, g) for g in groups]
-    names = [existing.get(sig) for sig in signatures]
-    taken = listed | {n for n in names if n}
+def _shard_names(names: list[str | None], old: dict | None) -> list[str]:
+    """`names` with each None (a group with no shard on disk yet) given the lowest free shard number: never
+    one the old manifest lists or another group keeps."""
+    taken = {Path(s["file"]).name for s in (old or {}).get("hdf5_shards", [])} | {n for n in names if n}
+    out = list(names)
     number = 0
-    for i, name in enumerate(names):
+    for i, name in enumerate(out):
         if name is None:
             while SHARD_NAME.format(number) in taken:
                 number += 1
-            names[i] = SHARD_NAME.format(number)
-            taken.add(names[i])
+            out[i] = SHARD_NAME.format(number)
+            taken.add(out[i])
+    return out
 
+
+def _write_shards(shard_dir: Path, groups: list[list[_Entry]], signatures: list[str], names: list[str],
+                  existing: dict[str, str], old: dict | None, params: dict, spec: RobotSpec, source: str | None,
+                  progress: Progress) -> tuple[list[str], list[tuple[dict, list[_Entry]]]]:
+    """Write each group's shard unless it is on disk already; (shard files written, (manifest entry, group)
+    per group). A kept shard's sha256 is the old manifest's when its size and signature are unchanged."""
+    old_sha = {Path(s["file"]).name: s for s in (old or {}).get("hdf5_shards", []) if "sha256" in s}
     written = []
     total = sum(len(g) for g in groups)
     done = 0
@@ -298,17 +335,16 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
         new_shards.append(({"file": f"{SHARD_DIR}/{name}", "num_clips": len(group),
                             "num_frames": sum(e.length for e in group), "size_bytes": size, "sha256": digest,
                             "holo_signature": sig}, group))
+    return written, new_shards
 
-    validated = validate and (not kept or bool((old_holo or {}).get("validated")))
-    manifest = _manifest(old if append else None, new_shards, params, shard_bytes, spec, record,
-                         record_rejects, {k: inputs[k] for k in new_keys}, source, validated)
+
+def _write_manifest(db: Path, manifest: dict) -> None:
+    """The manifest, written (atomically) only when its text changes."""
     text = json.dumps(manifest, indent=2, ensure_ascii=False) + "\n"
-    mpath = db / MANIFEST
-    if not (mpath.is_file() and mpath.read_text(encoding="utf-8") == text):
-        write_text_atomic(mpath, text)
-        _readable(mpath)
-    _remove_unlisted(db, manifest)
-    return _result(db, manifest, rejected, written=tuple(written), up_to_date=False)
+    path = db / MANIFEST
+    if not (path.is_file() and path.read_text(encoding="utf-8") == text):
+        write_text_atomic(path, text)
+        _readable(path)
 
 
 def _hash_inputs(paths: list[Path], rejected: dict[str, Rejected], progress: Progress) -> dict[str, _Input]:
