@@ -80,39 +80,65 @@ def parse_bvh(text: str, path=None) -> BvhFile:
                       if _COMMENT.sub("", line).strip().upper() == "MOTION"), None)
     if motion_at is None:
         raise HoloError(path, f"line {len(lines)}: missing MOTION section")
-    toks = _tokens(lines, motion_at)
-    pos = 0
+    joints, end_sites = _parse_hierarchy(_Tokens(_tokens(lines, motion_at), motion_at + 1, path))
+    frames, frame_time, data_at = _motion_header(lines, motion_at, path)
+    motion = _motion_data(lines, data_at, sum(len(j.channels) for j in joints), frames, path)
+    return BvhFile(tuple(joints), tuple(end_sites), frame_time, motion)
 
-    def take(what: str) -> tuple[str, int]:
-        nonlocal pos
-        if pos >= len(toks):
-            raise HoloError(path, f"line {motion_at + 1}: hierarchy ends early, expected {what}")
-        pos += 1
-        return toks[pos - 1]
 
-    def number(what: str) -> float:
-        tok, ln = take(what)
+class _Tokens:
+    """The HIERARCHY section's tokens, taken in order; running out is an error at line `end_line` (MOTION)."""
+
+    def __init__(self, toks: list[tuple[str, int]], end_line: int, path):
+        self.toks, self.end_line, self.path, self.pos = toks, end_line, path, 0
+
+    def take(self, what: str) -> tuple[str, int]:
+        if self.pos >= len(self.toks):
+            raise HoloError(self.path, f"line {self.end_line}: hierarchy ends early, expected {what}")
+        self.pos += 1
+        return self.toks[self.pos - 1]
+
+    def number(self, what: str) -> float:
+        tok, ln = self.take(what)
         try:
             value = float(tok)
         except ValueError:
-            raise HoloError(path, f"line {ln}: expected {what}, got {tok!r}") from None
+            raise HoloError(self.path, f"line {ln}: expected {what}, got {tok!r}") from None
         if not math.isfinite(value):
-            raise HoloError(path, f"line {ln}: {what} is not finite")
+            raise HoloError(self.path, f"line {ln}: {what} is not finite")
         return value
 
-    tok, ln = take("HIERARCHY")
-    if tok.upper() != "HIERARCHY":
-        raise HoloError(path, f"line {ln}: expected HIERARCHY, got {tok!r}")
-    tok, ln = take("ROOT")
-    if tok.upper() != "ROOT":
-        raise HoloError(path, f"line {ln}: expected ROOT, got {tok!r}")
+    def expect(self, word: str) -> None:
+        tok, ln = self.take(word)
+        if tok.upper() != word:
+            raise HoloError(self.path, f"line {ln}: expected {word}, got {tok!r}")
 
+    def channels(self) -> tuple[str, ...]:
+        """`N name1 .. nameN` after a CHANNELS keyword."""
+        n_tok, n_ln = self.take("channel count")
+        if not n_tok.isdigit():
+            raise HoloError(self.path, f"line {n_ln}: expected a channel count, got {n_tok!r}")
+        chans = []
+        for _ in range(int(n_tok)):
+            c, c_ln = self.take("channel name")
+            key = c[0].upper() + c[1:].lower()
+            if key not in _CHANNELS:
+                raise HoloError(self.path, f"line {c_ln}: unknown channel {c!r} (CHANNELS {n_tok} on line {n_ln})")
+            chans.append(key)
+        return tuple(chans)
+
+
+def _parse_hierarchy(tokens: _Tokens) -> tuple[list[BvhJoint], list[tuple[int, tuple[float, float, float]]]]:
+    """The joints (parents before children) and end sites (parent joint, offset) of a HIERARCHY section."""
+    path = tokens.path
+    tokens.expect("HIERARCHY")
+    tokens.expect("ROOT")
     joints: list[BvhJoint] = []
     end_sites: list[tuple[int, tuple[float, float, float]]] = []
     stack: list[dict] = []  # open blocks, innermost last
 
     def open_block(kind: str, name: str, line: int, parent: int) -> None:
-        t, l2 = take("{")
+        t, l2 = tokens.take("{")
         if t != "{":
             raise HoloError(path, f"line {l2}: expected '{{' after {name}, got {t!r}")
         stack.append({"kind": kind, "name": name, "line": line, "offset": None, "channels": (),
@@ -128,36 +154,25 @@ def parse_bvh(text: str, path=None) -> BvhFile:
             block["index"] = len(joints) - 1
         return block["index"]
 
-    root_name, ln = take("root name")
+    root_name, ln = tokens.take("root name")
     open_block("joint", root_name, ln, -1)
     while stack:
-        tok, ln = take("'}'")
+        tok, ln = tokens.take("'}'")
         block = stack[-1]
         up = tok.upper()
         if up == "OFFSET":
-            block["offset"] = (number("OFFSET x"), number("OFFSET y"), number("OFFSET z"))
+            block["offset"] = (tokens.number("OFFSET x"), tokens.number("OFFSET y"), tokens.number("OFFSET z"))
         elif block["kind"] == "end" and up != "}":
             raise HoloError(path, f"line {ln}: unexpected {tok!r} in an End Site")
         elif up == "CHANNELS":
-            n_tok, n_ln = take("channel count")
-            if not n_tok.isdigit():
-                raise HoloError(path, f"line {n_ln}: expected a channel count, got {n_tok!r}")
-            chans = []
-            for _ in range(int(n_tok)):
-                c, c_ln = take("channel name")
-                key = c[0].upper() + c[1:].lower()
-                if key not in _CHANNELS:
-                    raise HoloError(path, f"line {c_ln}: unknown channel {c!r} "
-                                          f"(CHANNELS {n_tok} on line {n_ln})")
-                chans.append(key)
-            block["channels"] = tuple(chans)
+            block["channels"] = tokens.channels()
         elif up == "JOINT":
             parent = finish_joint(block)
-            name, n_ln = take("joint name")
+            name, n_ln = tokens.take("joint name")
             open_block("joint", name, n_ln, parent)
         elif up == "END":
             parent = finish_joint(block)
-            site, s_ln = take("Site")
+            site, s_ln = tokens.take("Site")
             if site.upper() != "SITE":
                 raise HoloError(path, f"line {s_ln}: expected 'Site' after 'End', got {site!r}")
             open_block("end", "End Site", s_ln, parent)
@@ -171,13 +186,10 @@ def parse_bvh(text: str, path=None) -> BvhFile:
                 end_sites.append((block["parent"], block["offset"]))
         else:
             raise HoloError(path, f"line {ln}: unexpected {tok!r} in the hierarchy")
-    if pos < len(toks):
-        tok, ln = toks[pos]
+    if tokens.pos < len(tokens.toks):
+        tok, ln = tokens.toks[tokens.pos]
         raise HoloError(path, f"line {ln}: unexpected {tok!r} after the ROOT block (one skeleton per file)")
-
-    frames, frame_time, data_at = _motion_header(lines, motion_at, path)
-    motion = _motion_data(lines, data_at, sum(len(j.channels) for j in joints), frames, path)
-    return BvhFile(tuple(joints), tuple(end_sites), frame_time, motion)
+    return joints, end_sites
 
 
 def _motion_header(lines: list[str], motion_at: int, path) -> tuple[int, float, int]:
