@@ -132,63 +132,79 @@ def read_amass(path: str | os.PathLike, source_fps: float | None = None) -> Amas
         if "trans" not in keys:
             raise HoloError(path, "missing 'trans' (not an AMASS file?)")
         trans = _float_array(path, "trans", _read_key(z, path, "trans"), 2)
-        # Stage-II SMPL-X files carry the body split out; prefer it, it is what the fit produced.
-        if {"root_orient", "pose_body"} <= keys:
-            root = _float_array(path, "root_orient", _read_key(z, path, "root_orient"), 2)
-            body = _float_array(path, "pose_body", _read_key(z, path, "pose_body"), 2)
-            if root.shape[1] != 3 or body.shape[1] != 63:
-                raise HoloError(path, f"'root_orient' {root.shape} / 'pose_body' {body.shape} "
-                                      "must be (T, 3) / (T, 63)")
-            if len(root) != len(body):
-                raise HoloError(path, f"'root_orient' has {len(root)} frames but 'pose_body' {len(body)}")
-            pose = np.concatenate([root, body], axis=1)
-            model_type = "smplx" if "pose_jaw" in keys else "smplh"
-        elif "poses" in keys:
-            poses = _float_array(path, "poses", _read_key(z, path, "poses"), 2)
-            width = poses.shape[1]
-            if width not in _POSE_WIDTHS:
-                raise HoloError(path, f"unknown pose width {width} "
-                                      "(expected 72 SMPL, 156 SMPL-H or 165 SMPL-X)")
-            model_type = _POSE_WIDTHS[width]
-            pose = poses[:, : 3 * NUM_BODY_JOINTS]
-        else:
-            raise HoloError(path, "missing 'poses' (or 'root_orient' + 'pose_body')")
-        if "surface_model_type" in keys:
-            declared = _as_text(_read_key(z, path, "surface_model_type"))
-            if declared in ("smpl", "smplh", "smplx"):
-                model_type = declared
+        pose, model_type = _read_pose(z, path, keys)
         if len(pose) != len(trans):
             raise HoloError(path, f"poses have {len(pose)} frames but 'trans' has {len(trans)}")
         if trans.shape[1] != 3:
             raise HoloError(path, f"'trans' must be (T, 3), got {trans.shape}")
         if len(pose) == 0:
             raise HoloError(path, "zero frames")
+        betas, gender = _read_body(z, path, keys)
+        fps, fps_source = _read_fps(z, path, keys, source_fps)
+    return AmassClip(pose.reshape(-1, NUM_BODY_JOINTS, 3), trans, betas, gender, fps, fps_source, model_type)
 
-        if "betas" in keys:
-            raw = _read_key(z, path, "betas")
-            betas = _float_array(path, "betas", raw, raw.ndim)
-            # Some exporters store (1, B) or per-frame (T, B) betas; a body has one shape, use the first row.
-            betas = betas.reshape(-1) if betas.ndim <= 1 else betas.reshape(-1, betas.shape[-1])[0]
-        else:
-            betas = np.zeros(10)
-        gender = _as_text(_read_key(z, path, "gender")) if "gender" in keys else "neutral"
-        if gender not in ("male", "female", "neutral"):
-            raise HoloError(path, f"unknown gender {gender!r} (expected male, female or neutral)")
 
-        if source_fps is not None:
-            fps, fps_source = float(source_fps), "user"
-        else:
-            rate_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in keys), None)
-            if rate_key is None:
-                raise HoloError(path, "no frame rate ('mocap_framerate' or 'mocap_frame_rate'); "
-                                      "pass the source fps")
-            rate = _read_key(z, path, rate_key)
-            if rate.dtype.kind not in "fiu" or rate.size != 1:
-                raise HoloError(path, f"'{rate_key}' must be one number, got {rate.dtype} {rate.shape}")
-            fps, fps_source = float(rate.reshape(-1)[0]), rate_key
+def _read_pose(z, path: Path, keys: set[str]) -> tuple[np.ndarray, str]:
+    """The body pose (T, 66), root first, and the model type ('smpl', 'smplh' or 'smplx')."""
+    # Stage-II SMPL-X files carry the body split out; prefer it, it is what the fit produced.
+    if {"root_orient", "pose_body"} <= keys:
+        root = _float_array(path, "root_orient", _read_key(z, path, "root_orient"), 2)
+        body = _float_array(path, "pose_body", _read_key(z, path, "pose_body"), 2)
+        if root.shape[1] != 3 or body.shape[1] != 63:
+            raise HoloError(path, f"'root_orient' {root.shape} / 'pose_body' {body.shape} "
+                                  "must be (T, 3) / (T, 63)")
+        if len(root) != len(body):
+            raise HoloError(path, f"'root_orient' has {len(root)} frames but 'pose_body' {len(body)}")
+        pose = np.concatenate([root, body], axis=1)
+        model_type = "smplx" if "pose_jaw" in keys else "smplh"
+    elif "poses" in keys:
+        poses = _float_array(path, "poses", _read_key(z, path, "poses"), 2)
+        width = poses.shape[1]
+        if width not in _POSE_WIDTHS:
+            raise HoloError(path, f"unknown pose width {width} "
+                                  "(expected 72 SMPL, 156 SMPL-H or 165 SMPL-X)")
+        model_type = _POSE_WIDTHS[width]
+        pose = poses[:, : 3 * NUM_BODY_JOINTS]
+    else:
+        raise HoloError(path, "missing 'poses' (or 'root_orient' + 'pose_body')")
+    if "surface_model_type" in keys:
+        declared = _as_text(_read_key(z, path, "surface_model_type"))
+        if declared in ("smpl", "smplh", "smplx"):
+            model_type = declared
+    return pose, model_type
+
+
+def _read_body(z, path: Path, keys: set[str]) -> tuple[np.ndarray, str]:
+    """The shape `betas` (zeros when absent) and the gender ('neutral' when absent)."""
+    if "betas" in keys:
+        raw = _read_key(z, path, "betas")
+        betas = _float_array(path, "betas", raw, raw.ndim)
+        # Some exporters store (1, B) or per-frame (T, B) betas; a body has one shape, use the first row.
+        betas = betas.reshape(-1) if betas.ndim <= 1 else betas.reshape(-1, betas.shape[-1])[0]
+    else:
+        betas = np.zeros(10)
+    gender = _as_text(_read_key(z, path, "gender")) if "gender" in keys else "neutral"
+    if gender not in ("male", "female", "neutral"):
+        raise HoloError(path, f"unknown gender {gender!r} (expected male, female or neutral)")
+    return betas, gender
+
+
+def _read_fps(z, path: Path, keys: set[str], source_fps: float | None) -> tuple[float, str]:
+    """The frame rate and where it came from: `source_fps` ('user'), else the file's own rate key."""
+    if source_fps is not None:
+        fps, fps_source = float(source_fps), "user"
+    else:
+        rate_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in keys), None)
+        if rate_key is None:
+            raise HoloError(path, "no frame rate ('mocap_framerate' or 'mocap_frame_rate'); "
+                                  "pass the source fps")
+        rate = _read_key(z, path, rate_key)
+        if rate.dtype.kind not in "fiu" or rate.size != 1:
+            raise HoloError(path, f"'{rate_key}' must be one number, got {rate.dtype} {rate.shape}")
+        fps, fps_source = float(rate.reshape(-1)[0]), rate_key
     if not (math.isfinite(fps) and fps > 0):
         raise HoloError(path, f"frame rate must be > 0, got {fps:g}")
-    return AmassClip(pose.reshape(-1, NUM_BODY_JOINTS, 3), trans, betas, gender, fps, fps_source, model_type)
+    return fps, fps_source
 
 
 # --- rest skeletons ---------------------------------------------------------------------------------------
