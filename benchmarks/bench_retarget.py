@@ -1,7 +1,7 @@
 """Retargeting throughput and faithfulness: holo's retargeter vs a GMR-style baseline, same clip, same targets.
 
 Both solvers get the same scaled human targets at 50 fps, in one process, one after the other. The baseline
-follows GMR's public loop (ANCHORS §4): two stages of mink `FrameTask`s with GMR's SMPL-X → G1 weights
+follows GMR's public loop: two stages of mink `FrameTask`s with GMR's SMPL-X → G1 weights
 (lm_damping 1), damping 0.5, daqp, each stage re-solved while the stacked task error improves by more than
 0.001 (at most 10 extra solves), warm-started from the previous frame; unlike GMR it passes its
 `ConfigurationLimit` by keyword, so its joint limits do apply. It has no contact handling, so it gets the

@@ -92,7 +92,8 @@ class PolicyConfig:
 
     @classmethod
     def paper(cls, **overrides) -> PolicyConfig:
-        """HoloMotion-1's released configuration (report; ANCHORS §6): ~400M parameters, ~7M active."""
+        """HoloMotion-1's released configuration (the report and HoloMotion's code release): ~400M parameters,
+        ~7M active."""
         # The report does not size the shared expert; it is taken as wide as one fine expert.
         values = dict(
             d_model=512, n_heads=8, n_kv_heads=4, n_layers=1, context=32, token_hidden=2048,

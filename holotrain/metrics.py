@@ -4,7 +4,7 @@ Every per-frame function takes frame-aligned arrays (frame t of the robot agains
 reference, world frame, Z-up, metres, radians) and returns one value per frame; `clip_metrics` reduces them
 to one row per clip in the report's units (mm, rad, mm/frame).
 
-Definitions (the report's "Evaluation Metrics", ANCHORS §7; where the report is silent, HoloMotion's public
+Definitions (the report's "Evaluation Metrics"; where the report is silent, HoloMotion's public
 MuJoCo evaluation is followed and the choice is named):
 
 - MPKPE (report E_mpkpe): mean over bodies of ‖p_b − p̂_b‖₂ in the world frame (HoloMotion's `mpjpe_g`).
@@ -17,8 +17,8 @@ MuJoCo evaluation is followed and the choice is named):
   pelvis displacement per frame (the report's root velocity; PHC's `vel_dist` averages all bodies).
 - Success (report SR): |z_root − ẑ_root| ≤ 0.25 m at every frame of the whole clip; the failure frame is the
   first frame where it is exceeded. The report's definition is followed: HoloMotion's public code varies
-  (ANCHORS §7 gives its pelvis-height test; one released `metrics.py` instead requires the largest body-link
-  position error to stay ≤ 0.25 m, a stricter test).
+  (its MuJoCo sim-to-sim evaluation tests the pelvis height; one released `metrics.py` instead requires the
+  largest body-link position error to stay ≤ 0.25 m, a stricter test).
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ from holotrain.policy import AuxTargets, Policy
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyper-parameters; the defaults are HoloMotion-1's released values (ANCHORS §6)."""
+    """PPO hyper-parameters; the defaults are HoloMotion-1's released values (the report and its code release)."""
 
     rollout_steps: int = 32  # T: steps per environment per iteration, kept as one segment
     epochs: int = 3

@@ -5,7 +5,7 @@ import pytest
 from holodata.core.errors import HoloError
 from holodata.core.robot import G1_JOINT_NAMES, build_kinematic_model, build_sim_model, g1
 
-# ANCHORS §2: kp, kd, effort, action scale per motor.
+# The peers' G1 table (HoloMotion, mjlab): kp, kd, effort, action scale per motor.
 TABLE = {
     "left_hip_pitch_joint": (40.18, 2.558, 88, 0.548),
     "left_knee_joint": (99.10, 6.309, 139, 0.351),

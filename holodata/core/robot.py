@@ -46,7 +46,7 @@ class Motor:
     effort_limit: float
 
 
-# Rotor inertias as the peers use them; they reproduce ANCHORS §2's rounded kp/kd table exactly.
+# Rotor inertias as the peers use them; they reproduce the peers' rounded kp/kd table (HoloMotion, mjlab) exactly.
 MOTORS = {
     "7520-14": Motor("7520-14", 0.010177520, 88.0),
     "7520-22": Motor("7520-22", 0.025101925, 139.0),

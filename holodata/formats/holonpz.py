@@ -1,4 +1,5 @@
-"""The HoloMotion NPZ clip format (ANCHORS §3), read and written exactly as HoloMotion's tools expect.
+"""HoloMotion's per-clip NPZ format (its `ref_*` arrays and `metadata` JSON), read and written exactly as
+HoloMotion's tools expect.
 
 On disk: float32 arrays, quaternions **x y z w**, and a `metadata` JSON string. In memory: a `RobotMotion`
 with w x y z quaternions and float64 arrays. holo's own metadata (provenance, reports) rides in the same

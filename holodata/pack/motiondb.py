@@ -1,7 +1,7 @@
 """Reading a packed motion database: clips, and random windows for training.
 
 A database is a folder with `manifest.json` and `shards/holomotion_NNN.h5` in HoloMotion's HDF5 layout
-(ANCHORS §3, their `pack_hdf5_v2`): per shard, frame-major float32 datasets `ref_dof_pos` (N, 29),
+(its packer `pack_hdf5_v2`): per shard, frame-major float32 datasets `ref_dof_pos` (N, 29),
 `ref_root_pos` (N, 3) world m, `ref_root_rot` (N, 4) **x y z w**, and a `clips/` group (`start`, `length`,
 `motion_key_id`, `metadata_json`). holo may also store the per-body states under HoloMotion's NPZ names
 (`ref_dof_vel`, `ref_global_translation`, ...). The manifest is authoritative, as in HoloMotion's loader,

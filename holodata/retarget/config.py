@@ -19,7 +19,7 @@ from holodata.formats.human import HumanMotion
 CONFIG_DIR = Path(__file__).parent / "configs"
 # The tables of a mapping file: [[body]] entries, [ik], [contact] and [collision] (groups and their pairs).
 _FILE_KEYS = ("skeleton", "body", "ik", "contact", "collision")
-ANCHORS = ("root", "rigid", "bone")
+ANCHOR_KINDS = ("root", "rigid", "bone")
 
 
 @dataclass(frozen=True)
@@ -134,8 +134,9 @@ def load_config(path: str | Path) -> RetargetConfig:
         raise HoloError(path, "no [[body]] entries")
     seen: set[str] = set()
     for b in bodies:
-        if b.anchor not in ANCHORS:
-            raise HoloError(path, f"body {b.robot!r}: anchor must be one of {', '.join(ANCHORS)}, got {b.anchor!r}")
+        if b.anchor not in ANCHOR_KINDS:
+            raise HoloError(path, f"body {b.robot!r}: anchor must be one of {', '.join(ANCHOR_KINDS)}, "
+                                  f"got {b.anchor!r}")
         if (b.anchor == "root") != (b.parent is None):
             raise HoloError(path, f"body {b.robot!r}: exactly the root body has no parent")
         if b.parent is not None and b.parent not in seen:

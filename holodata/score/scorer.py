@@ -1,6 +1,6 @@
 """Per-clip quality scores, a composite score in [0, 1] and an accept / warn / reject decision with reasons.
 
-Kinematic scores follow the peers' filters (ANCHORS §5): HoloMotion's (root speed, root angular speed,
+Kinematic scores follow the peers' public filters: HoloMotion's (root speed, root angular speed,
 root height drift, jerk) and ProtoMotions' (body below the floor, body and joint speed, floating), plus
 foot skating, joint limits, collision-geom penetration and self-collision. Physical scores come from
 inverse dynamics (`holodata.score.dynamics`): joint torques against the effort limits per joint group, and
@@ -43,7 +43,8 @@ class ScoreConfig:
     """Thresholds as (warn, reject) pairs named after the score they apply to; SI units.
 
     Reject values that come from a peer say so; warn values are ours (about half the reject value, or
-    what the clean real clips in `../shared/data/g1_csv` stay below).
+    what clean real clips stay below: the walk, dance and fall clips of Unitree's LAFAN1 retargeting dataset
+    for the G1).
     """
 
     # HoloMotion's kinematic filter: reject above 10 m/s, 20 rad/s, 2 m drift.
