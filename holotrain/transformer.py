@@ -93,7 +93,8 @@ class Attention(nn.Module):
         """x: (B, T, d), pos: (B, T), mask: (B, 1, T, T) from `episode_layout` -> (B, T, d)."""
         q, k, v = self._qkv(x, pos)
         group = self.n_heads // self.n_kv
-        # Explicit repeats instead of SDPA's enable_gqa, which needs torch >= 2.5 (pyproject allows 2.2).
+        # Explicit repeats instead of SDPA's enable_gqa: the ONNX export (dynamo=False) cannot convert
+        # scaled_dot_product_attention with enable_gqa=True (torch 2.13: "not implemented").
         k, v = (t.transpose(1, 2).repeat_interleave(group, dim=1) for t in (k, v))
         y = F.scaled_dot_product_attention(q.transpose(1, 2), k, v, attn_mask=mask)
         return self._gated_out(x, y.transpose(1, 2))

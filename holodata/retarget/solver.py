@@ -173,9 +173,8 @@ class Retargeter:
         Stopping rule on the weighted task error: stop once what this frame added to the error is down to
         `stop_tol` of it, i.e. the error is below r + stop_tol·(e₀ − r), with e₀ its value before the frame's
         first solve and r = `residual`, the previous frame's final error (what the robot could not reach there,
-        which no solve here removes either: asking for stop_tol·e₀ spent a second solve on 38 % of the CMU
-        frames and 76 % of the female clip's for ≤ 0.3 mm); once a solve removes less than `stop_tol` of what
-        is left; or once it is below `stop_abs`. With `settle` (the first frame, from the default pose) only
+        which no solve here removes either); once a solve removes less than `stop_tol` of what is left; or once
+        it is below `stop_abs`. With `settle` (the first frame, from the default pose) only
         the last two count, with the tighter `SETTLE_TOL`: what the first frame leaves unsolved, the next ones
         would solve as a lurch. Returns the number of solves and the final error.
         """

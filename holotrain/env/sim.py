@@ -2,18 +2,9 @@
 
 Each environment owns an `MjModel` copy (domain randomisation edits masses, gains, friction, terrain per
 environment) and an `MjData`. One control step is one `mj_step(..., nstep=decimation)` call per environment;
-chunks of environments run on a thread pool because `mj_step` releases the GIL.
-
-Measured with `benchmarks/bench_train.py` (32 environments started at reference states of the walking clip,
-each method timed in turns, best of 4; a 2-core machine shared with other jobs, load ≈ 7, mujoco 4.0.1), in
-control steps/s of all environments together: one `mj_step` per physics step 1181; one `nstep=4` call per
-control step 1854 (the Python call overhead is a third of the time at 1 step per call); a thread pool of 2 over
-environment chunks with `nstep=4` 1999; `mujoco.rollout` (2 threads, one model per environment) 1568.
-Earlier untimed-in-turn runs from standing starts put all four within ±30% of each other with no stable
-order (the other jobs' load swings more than the methods differ). Rollout also returns only the physics
-state, so the body poses, velocities and contact forces the rewards need would cost an `mj_setState` plus
-kinematics per environment on top; the thread pool does stepping, kinematics, contact forces and the copy into
-the batch inside one worker call.
+chunks of environments run on a thread pool because `mj_step` releases the GIL. The thread pool does
+stepping, kinematics, contact forces and the copy into the batch inside one worker call (`mujoco.rollout`
+returns only the physics state, so the rest would cost an `mj_setState` plus kinematics per environment on top).
 """
 
 from __future__ import annotations
