@@ -56,6 +56,35 @@ def synthetic_rollout(cfg: PolicyConfig, envs: int, steps: int, device: torch.de
         advantages=randn(B, T), returns=randn(B, T))
 
 
+def sliding_window_update(policy: Policy, optimizer: torch.optim.Optimizer, rollout: ppo.Rollout,
+                          cfg: ppo.PPOConfig, generator: torch.Generator) -> None:
+    """Step-level PPO, the report's baseline: steps shuffled individually into minibatches, each step's action
+    log-probability recomputed from its own C-token prefix (C forward tokens per trained token). Same loss as
+    `ppo.update` (without the auxiliary heads, which read the same forward and would only add the same cost)."""
+    C = policy.cfg.context
+    obs, dones = ppo.prefix_windows(rollout, C)
+    flat = {k: getattr(rollout, k).flatten(0, 1) for k in ("critic_obs", "actions", "log_probs", "values",
+                                                            "advantages", "returns")}
+    N = obs.shape[0]
+    for _ in range(cfg.epochs):
+        for steps in torch.randperm(N, generator=generator).chunk(cfg.minibatches):
+            mean = policy.forward_sequence(obs[steps], dones[steps]).mean[:, -1]  # (n, A): last token
+            dist_new = policy.distribution(mean)
+            ratio = (dist_new.log_prob(flat["actions"][steps]).sum(-1) - flat["log_probs"][steps]).exp()
+            adv = flat["advantages"][steps]
+            surrogate = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+            value = policy.value(flat["critic_obs"][steps])
+            v_old, ret = flat["values"][steps], flat["returns"][steps]
+            value_clipped = v_old + (value - v_old).clamp(-cfg.clip, cfg.clip)
+            value_loss = torch.max((value - ret) ** 2, (value_clipped - ret) ** 2).mean()
+            loss = surrogate + cfg.value_coef * value_loss - cfg.entropy_coef * dist_new.entropy().sum(-1).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            for group in optimizer.param_groups:
+                torch.nn.utils.clip_grad_norm_(group["params"], cfg.max_grad_norm)
+            optimizer.step()
+
+
 def _timed(fn, device: torch.device) -> float:
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -88,7 +117,7 @@ def ppo_speedup(dense: str = "compact", envs: int = 64, minibatches: int = 4, re
         ppo.update(policy, opt, r, pcfg, 1.0, gen)
 
     def sliding():
-        ppo.sliding_window_update(policy, opt, rollout, pcfg, gen)
+        sliding_window_update(policy, opt, rollout, pcfg, gen)
 
     # The Transformer alone (the critic MLP costs the same in both methods): forward and backward of the
     # actions' log-probabilities, all minibatches of one epoch.

@@ -9,8 +9,8 @@ One iteration, read top to bottom:
    step exactly the log-probability the behaviour policy had; clipped surrogate + clipped value loss
    − entropy + the policy's auxiliary losses; the learning rate adapts to the measured KL.
 
-`sliding_window_update` is the step-level baseline the report compares against (each sampled step
-recomputes its own C-token prefix); it exists for `benchmarks/bench_train_ppo.py` only.
+`prefix_windows` gives each step the C-token prefix it acted with, which the step-level baseline the report
+compares against recomputes per sampled step (`benchmarks/bench_train_ppo.py`).
 
 Tensor names: B environments, T rollout steps, D actor observation, Dc critic observation, A actions.
 """
@@ -340,7 +340,7 @@ def update(policy: Policy, optimizer: torch.optim.Optimizer, rollout: Rollout, c
     return lr_scale, stats
 
 
-# ---- step-level sliding-window baseline (benchmark only) -----------------------------------------------
+# ---- step-level sliding-window baseline (its update is in benchmarks/bench_train_ppo.py) ---------------
 
 
 def prefix_windows(rollout: Rollout, context: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -361,35 +361,6 @@ def prefix_windows(rollout: Rollout, context: int) -> tuple[torch.Tensor, torch.
     first_valid = start[:, :, None]  # (B, T, 1)
     dones = idx[None] == (first_valid - 1)  # (B, T, C)
     return obs.flatten(0, 1), dones.flatten(0, 1)
-
-
-def sliding_window_update(policy: Policy, optimizer: torch.optim.Optimizer, rollout: Rollout,
-                          cfg: PPOConfig, generator: torch.Generator) -> None:
-    """Step-level PPO: steps shuffled individually into minibatches, each step's action log-probability
-    recomputed from its own C-token prefix (C forward tokens per trained token). Same loss as `update`
-    (without the auxiliary heads, which read the same forward and would only add the same cost)."""
-    C = policy.cfg.context
-    obs, dones = prefix_windows(rollout, C)
-    flat = {k: getattr(rollout, k).flatten(0, 1) for k in ("critic_obs", "actions", "log_probs", "values",
-                                                            "advantages", "returns")}
-    N = obs.shape[0]
-    for _ in range(cfg.epochs):
-        for steps in torch.randperm(N, generator=generator).chunk(cfg.minibatches):
-            mean = policy.forward_sequence(obs[steps], dones[steps]).mean[:, -1]  # (n, A): last token
-            dist_new = policy.distribution(mean)
-            ratio = (dist_new.log_prob(flat["actions"][steps]).sum(-1) - flat["log_probs"][steps]).exp()
-            adv = flat["advantages"][steps]
-            surrogate = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
-            value = policy.value(flat["critic_obs"][steps])
-            v_old, ret = flat["values"][steps], flat["returns"][steps]
-            value_clipped = v_old + (value - v_old).clamp(-cfg.clip, cfg.clip)
-            value_loss = torch.max((value - ret) ** 2, (value_clipped - ret) ** 2).mean()
-            loss = surrogate + cfg.value_coef * value_loss - cfg.entropy_coef * dist_new.entropy().sum(-1).mean()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            for group in optimizer.param_groups:
-                torch.nn.utils.clip_grad_norm_(group["params"], cfg.max_grad_norm)
-            optimizer.step()
 
 
 def explained_variance(values: torch.Tensor, returns: torch.Tensor) -> float:
