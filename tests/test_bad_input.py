@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from cli.app import app
 from holodata.core.npzio import json_array, save_npz
 from holodata.formats.holonpz import motion_arrays, write_holomotion_npz
-from tests.test_motion import spinning_motion
+from tests.helpers import spinning_motion
 
 runner = CliRunner()
 

@@ -9,58 +9,9 @@ from holodata.core.rotations import quat_apply, quat_to_matrix, quat_yaw
 from holodata.formats.bvh import detect_unit, euler_to_quat, load_bvh, parse_bvh
 from holodata.formats.human import align_ground, bone_lengths
 from tests.conftest import SHARED_DATA, requires_shared
+from tests.helpers import HUMANOID, HUMANOID_ENDS, ROT6, bvh_text, humanoid_frames
 
 CMU = SHARED_DATA / "bvh" / "cmu_01_01.bvh"
-ROT6 = ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")
-
-
-def bvh_text(joints, frames, frame_time=1 / 30, end_sites=None) -> str:
-    """joints: [(name, parent, offset, channels)] in depth-first order; end_sites: {joint index: offset}."""
-    end_sites = end_sites or {}
-    children = {i: [c for c, j in enumerate(joints) if j[1] == i] for i in range(len(joints))}
-    out = ["HIERARCHY"]
-
-    def emit(i, depth):
-        name, parent, off, chans = joints[i]
-        pad = "  " * depth
-        out.append(f"{pad}{'ROOT' if parent < 0 else 'JOINT'} {name}")
-        out.append(f"{pad}{{")
-        out.append(f"{pad}  OFFSET {off[0]} {off[1]} {off[2]}")
-        out.append(f"{pad}  CHANNELS {len(chans)} {' '.join(chans)}")
-        for c in children[i]:
-            emit(c, depth + 1)
-        if i in end_sites:
-            e = end_sites[i]
-            out.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET {e[0]} {e[1]} {e[2]}",
-                        f"{pad}  }}"])
-        out.append(f"{pad}}}")
-
-    emit(0, 0)
-    out += ["MOTION", f"Frames: {len(frames)}", f"Frame Time: {frame_time}"]
-    out += [" ".join(f"{v:.6f}" for v in row) for row in frames]
-    return "\n".join(out) + "\n"
-
-
-# A small Y-up humanoid in centimetres facing +Z, with three different rotation orders.
-HUMANOID = [
-    ("Hips", -1, (0, 0, 0), ROT6),
-    ("LeftUpLeg", 0, (10, -5, 0), ("Zrotation", "Xrotation", "Yrotation")),
-    ("LeftLeg", 1, (0, -40, 0), ("Xrotation", "Yrotation", "Zrotation")),
-    ("LeftFoot", 2, (0, -40, 0), ("Zrotation", "Yrotation", "Xrotation")),
-    ("RightUpLeg", 0, (-10, -5, 0), ("Zrotation", "Xrotation", "Yrotation")),
-    ("RightLeg", 4, (0, -40, 0), ("Xrotation", "Yrotation", "Zrotation")),
-    ("RightFoot", 5, (0, -40, 0), ("Zrotation", "Yrotation", "Xrotation")),
-    ("Spine", 0, (0, 20, 0), ("Yrotation", "Xrotation", "Zrotation")),
-    ("Head", 7, (0, 30, 0), ("Zrotation", "Yrotation", "Xrotation")),
-]
-HUMANOID_ENDS = {3: (0, -5, 10), 6: (0, -5, 10), 8: (0, 10, 0)}
-
-
-def humanoid_frames(T=5, seed=0):
-    rng = np.random.default_rng(seed)
-    frames = rng.uniform(-60, 60, size=(T, 6 + 3 * 8))
-    frames[:, :3] = rng.uniform(-50, 50, size=(T, 3)) + [0, 90, 0]
-    return frames.round(6)  # what the file holds
 
 
 def _axis_matrix(axis, deg):

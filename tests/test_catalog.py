@@ -129,7 +129,7 @@ def test_verify_names_missing_and_changed_artifacts(tmp_path):
 @requires_shared
 def test_verify_catches_one_flipped_byte_in_a_shard(tmp_path):
     from holodata.pack.writer import pack
-    from tests.test_db import synthetic_npz
+    from tests.helpers import synthetic_npz
 
     clips = [synthetic_npz(tmp_path / f"c{i}.npz", 200, i) for i in range(3)]
     db = tmp_path / "run" / "db"

@@ -20,7 +20,7 @@ from cli.app import app
 from holodata.catalog.clips import verify_database
 from holodata.core import rotations as rot
 from holodata.core.errors import HoloError
-from holodata.core.npzio import json_array, load_npz, save_npz
+from holodata.core.npzio import load_npz
 from holodata.core.robot import g1
 from holodata.formats.holonpz import write_holomotion_npz
 from holodata.formats.motion import compute_body_states
@@ -28,7 +28,7 @@ from holodata.ingest.convert import convert_file
 from holodata.pack.motiondb import MotionDB, read_manifest
 from holodata.pack.writer import pack, parse_size
 from tests.conftest import SHARED_DATA, requires_shared
-from tests.holomotion_layout import holomotion_db
+from tests.helpers import holomotion_db, synthetic_npz
 
 pytestmark = requires_shared
 runner = CliRunner()
@@ -49,25 +49,6 @@ def real_db(real_npz, tmp_path_factory) -> Path:
     result = pack(real_npz, db)  # with validation, as `holo pack` does
     assert not result.rejected and len(result.clips) == 3
     return db
-
-
-def synthetic_npz(path: Path, frames: int, seed: int, fps: float = 50.0, extra_meta: dict | None = None) -> Path:
-    """A schema-valid HoloMotion NPZ with random (not FK-consistent) states: for tests of storage only."""
-    spec = g1()
-    rng = np.random.default_rng(seed)
-    B, J = spec.num_bodies, spec.num_dofs
-    quat = rot.quat_normalize(rng.standard_normal((frames, B, 4)))
-    f32 = lambda x: x.astype(np.float32)  # noqa: E731
-    meta = {"motion_key": path.stem, "motion_fps": fps, "num_frames": frames, **(extra_meta or {})}
-    save_npz(path, {
-        "ref_dof_pos": f32(rng.uniform(-1, 1, (frames, J))), "ref_dof_vel": f32(rng.standard_normal((frames, J))),
-        "ref_global_translation": f32(rng.standard_normal((frames, B, 3))),
-        "ref_global_rotation_quat": f32(quat),
-        "ref_global_velocity": f32(rng.standard_normal((frames, B, 3))),
-        "ref_global_angular_velocity": f32(rng.standard_normal((frames, B, 3))),
-        "metadata": json_array(meta),
-    })
-    return path
 
 
 def snapshot(db: Path) -> dict[str, tuple[bytes, int]]:

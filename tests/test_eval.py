@@ -241,7 +241,7 @@ def test_bad_policy_and_missing_motions_are_one_line_errors(clips, tmp_path):
 
 
 def test_an_unreadable_clip_in_the_folder_is_reported_and_the_rest_evaluated(tmp_path):
-    from tests.test_motion import spinning_motion
+    from tests.helpers import spinning_motion
 
     folder = tmp_path / "clips"
     write_holomotion_npz(folder / "good.npz", spinning_motion(T=30))
@@ -257,7 +257,7 @@ def test_an_unreadable_clip_in_the_folder_is_reported_and_the_rest_evaluated(tmp
 
 
 def test_the_same_evaluation_writes_the_same_bytes(tmp_path):
-    from tests.test_motion import spinning_motion
+    from tests.helpers import spinning_motion
 
     write_holomotion_npz(tmp_path / "clips" / "spin.npz", spinning_motion(T=30))
     outs = [tmp_path / name for name in ("a", "b")]
@@ -272,7 +272,7 @@ def test_the_same_evaluation_writes_the_same_bytes(tmp_path):
 
 
 def test_clip_names_in_any_script_keep_their_own_dumps(tmp_path):
-    from tests.test_motion import spinning_motion
+    from tests.helpers import spinning_motion
 
     names = {"走路 walk": 30, "跑步 walk": 40, "a b": 20, "a_b": 25}
     for name, frames in names.items():

@@ -21,6 +21,7 @@ from holodata.formats.smpl import (
 )
 from holodata.ingest.importer import import_file
 from tests.conftest import SHARED_DATA, requires_shared
+from tests.helpers import amass_file
 
 AMASS = SHARED_DATA / "amass"
 REAL = ["amass_smplh_female_500f.npz", "accad_a1_stand_smplh.npz",
@@ -98,17 +99,6 @@ def test_trim_and_resample_on_a_real_clip():
 
 
 # --- synthetic variants -----------------------------------------------------------------------------------
-
-
-def amass_file(path: Path, T=30, width=156, seed=0, **override) -> Path:
-    rng = np.random.default_rng(seed)
-    poses = 0.2 * rng.normal(size=(T, width))
-    poses[:, :3] = [np.pi / 2, 0.0, 0.0]  # upright in the Z-up world
-    arrays = {"poses": poses, "trans": np.tile([0.0, 0.0, 0.95], (T, 1)) + 0.01 * rng.normal(size=(T, 3)),
-              "betas": rng.normal(size=16), "gender": np.array("female"), "mocap_framerate": np.array(60.0)}
-    arrays.update(override)
-    np.savez(path, **{k: v for k, v in arrays.items() if v is not None})
-    return path
 
 
 @pytest.mark.parametrize("width, model", [(72, "smpl"), (156, "smplh"), (165, "smplx")])

@@ -9,8 +9,7 @@ from typer.testing import CliRunner
 from cli import import_cmd
 from holodata.formats.human import load_human
 from tests.conftest import SHARED_DATA, requires_shared
-from tests.test_bvh import HUMANOID, HUMANOID_ENDS, bvh_text, humanoid_frames
-from tests.test_import_amass import amass_file
+from tests.helpers import HUMANOID, HUMANOID_ENDS, amass_file, bvh_text, humanoid_frames
 
 runner = CliRunner()
 

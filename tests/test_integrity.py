@@ -19,8 +19,7 @@ from holodata.core.npzio import load_npz
 from holodata.pack import integrity
 from holodata.pack.motiondb import MotionDB, read_manifest
 from holodata.pack.writer import pack
-from tests.holomotion_layout import holomotion_db
-from tests.test_db import synthetic_npz
+from tests.helpers import holomotion_db, synthetic_npz
 
 runner = CliRunner()
 

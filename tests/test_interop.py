@@ -16,7 +16,7 @@ from holodata.formats.holonpz import write_holomotion_npz
 from holodata.formats.motion import RobotMotion, compute_body_states
 from holodata.pack.motiondb import MotionDB
 from holodata.pack.writer import pack
-from tests.holomotion_layout import holomotion_db
+from tests.helpers import holomotion_db
 
 FPS = 50.0
 

@@ -13,7 +13,7 @@ from cli.app import app
 from holodata.core.npzio import json_array, save_npz
 from holodata.demo import write_demo_amass
 from holodata.formats.holonpz import motion_arrays
-from tests.test_motion import spinning_motion
+from tests.helpers import spinning_motion
 
 REPO = Path(__file__).resolve().parents[1]
 runner = CliRunner()

@@ -2,23 +2,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from holodata.core import rotations as rot
 from holodata.core.robot import g1
 from holodata.formats.holonpz import read_holomotion_npz, write_holomotion_npz
-from holodata.formats.motion import RobotMotion, compute_body_states, resample
+from holodata.formats.motion import compute_body_states, resample
 from holodata.ingest.convert import convert_file
 from tests.conftest import SHARED_DATA, requires_shared
+from tests.helpers import spinning_motion
 
 CSVS = sorted((SHARED_DATA / "g1_csv").glob("*.csv"))
-
-
-def spinning_motion(T=101, fps=50.0, rate=np.array([0.3, -0.2, 1.5]), vel=np.array([0.5, 0.1, 0.0])):
-    """Root spinning at a constant world angular rate (rad/s) and moving at a constant velocity (m/s)."""
-    t = np.arange(T) / fps
-    quat = rot.quat_from_rotvec(t[:, None] * rate)
-    pos = np.array([0.0, 0.0, 0.8]) + t[:, None] * vel
-    dof = np.tile(g1().default_dof_pos, (T, 1)) + 0.1 * np.sin(t)[:, None]
-    return RobotMotion(fps, pos, quat, dof)
 
 
 def test_velocities_from_quaternion_differences():

@@ -16,23 +16,14 @@ from typer.testing import CliRunner
 from cli.app import app
 from holodata.core.errors import HoloError
 from holodata.core.files import write_text_atomic
-from holodata.core.robot import g1
 from holodata.formats.holonpz import write_holomotion_npz
 from holodata.formats.human import save_human, trim
-from holodata.formats.motion import RobotMotion
 from holodata.ingest.importer import import_file
 from tests.conftest import SHARED_DATA, requires_shared, run_holo
+from tests.helpers import standing_motion
 
 runner = CliRunner()
 FULL = "cannot write: File too large"  # what a write past RLIMIT_FSIZE gets (EFBIG), as ENOSPC on a full disk
-
-
-def standing_motion(frames: int = 30, x: float = 0.0, fps: float = 50.0) -> RobotMotion:
-    """The G1 standing still in its default pose on the floor at (x, 0), facing +X."""
-    spec = g1()
-    pos = np.tile([x, 0.0, spec.default_root_height], (frames, 1))
-    quat = np.tile([1.0, 0.0, 0.0, 0.0], (frames, 1))
-    return RobotMotion(fps, pos, quat, np.tile(spec.default_dof_pos, (frames, 1)))
 
 
 @pytest.fixture

@@ -12,24 +12,9 @@ from holotrain.config import PolicyConfig
 from holotrain.moe import MoE, Routing, dead_expert_loss
 from holotrain.normalizer import Normalizer
 from holotrain.policy import AuxTargets, Policy, load_policy, param_counts, save_policy
+from tests.helpers import TINY, make_policy
 
 torch.set_num_threads(1)
-
-TINY = PolicyConfig.compact(
-    obs_dim=40, ref_slice=(10, 40), priv_dim=7, d_model=32, n_heads=4, n_kv_heads=2, context=8,
-    token_hidden=64, router_hidden=64, n_experts=8, expert_hidden=16, shared_hidden=16, head_hidden=32,
-    critic_hidden=(32, 32), n_contact_bodies=2, n_key_bodies=3,
-)
-
-
-def make_policy(cfg: PolicyConfig = TINY, seed: int = 0) -> Policy:
-    torch.manual_seed(seed)
-    policy = Policy(cfg)
-    # Non-trivial statistics, so that the normaliser is part of what is compared.
-    policy.normalizer.mean.normal_()
-    policy.normalizer.var.uniform_(0.5, 2.0)
-    return policy.eval()
-
 
 def step_through(policy: Policy, obs: torch.Tensor, dones: torch.Tensor) -> torch.Tensor:
     """Act token by token like a rollout: reset the envs whose episode ended after each step."""

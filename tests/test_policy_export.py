@@ -14,7 +14,7 @@ from cli.app import app
 from holodata.core.robot import g1
 from holotrain.export import INPUTS, OUTPUTS, check_onnx, example_inputs, export_onnx
 from holotrain.policy import param_counts, save_policy
-from tests.test_policy import TINY, make_policy
+from tests.helpers import TINY, make_policy
 
 torch.set_num_threads(1)
 

@@ -3,64 +3,14 @@ the sliding-window baseline's prefixes, the loss and the KL-adaptive learning ra
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 import torch
 
 from holotrain import ppo
-from holotrain.config import PolicyConfig
-from holotrain.env import AuxTargets as EnvAux
-from holotrain.env import Observation
 from holotrain.policy import Policy
-
-TINY = PolicyConfig(obs_dim=20, ref_slice=(10, 20), priv_dim=6, num_actions=3, d_model=16, n_heads=2,
-                    n_kv_heads=1, context=8, token_hidden=16, n_experts=4, expert_hidden=8, top_k=2,
-                    shared_hidden=8, router_hidden=16, head_hidden=16, critic_hidden=(16, 16),
-                    n_contact_bodies=2, n_key_bodies=3)
-
-
-class ScriptedEnv:
-    """Random observations, episode ends at scripted (env, step) pairs; the final critic observation
-    of a step is distinct from the post-reset one so that bootstrapping can be checked."""
-
-    def __init__(self, n: int, terminate: set, truncate: set, cfg: PolicyConfig = TINY, seed: int = 0):
-        self.num_envs, self.cfg = n, cfg
-        self.terminate, self.truncate = terminate, truncate
-        self.rng = np.random.default_rng(seed)
-        self.t = 0
-        self.finals = []
-
-    def _obs(self) -> Observation:
-        n, c = self.num_envs, self.cfg
-        aux = EnvAux(self.rng.normal(size=(n, 3)), (self.rng.random((n, c.n_contact_bodies)) > 0.5) * 1.0,
-                     self.rng.normal(size=(n, c.n_key_bodies, 3)), self.rng.normal(size=(n, c.n_key_bodies, 3)))
-        return Observation(self.rng.normal(size=(n, c.obs_dim)), self.rng.normal(size=(n, c.obs_dim + c.priv_dim)),
-                           aux)
-
-    def reset(self) -> Observation:
-        return self._obs()
-
-    def step(self, action: np.ndarray):
-        assert action.shape == (self.num_envs, self.cfg.num_actions)
-        term = np.array([(i, self.t) in self.terminate for i in range(self.num_envs)])
-        trunc = np.array([(i, self.t) in self.truncate for i in range(self.num_envs)])
-        nxt, final = self._obs(), self._obs()
-        self.finals.append(final.critic_obs)
-        self.t += 1
-        done = term | trunc
-        return SimpleNamespace(obs=nxt.obs, critic_obs=nxt.critic_obs, aux=nxt.aux,
-                               final_critic_obs=np.where(done[:, None], final.critic_obs, nxt.critic_obs),
-                               reward=self.rng.normal(size=self.num_envs), terminated=term, truncated=trunc,
-                               done=done, episode_return=np.zeros(self.num_envs),
-                               episode_length=np.full(self.num_envs, self.t),
-                               reward_terms={"alive": np.ones(self.num_envs)})
-
-
-def tiny_policy(seed: int = 0) -> Policy:
-    torch.manual_seed(seed)
-    return Policy(TINY)
+from tests.helpers import TINY_PPO as TINY
+from tests.helpers import ScriptedEnv, tiny_policy
 
 
 def rollout_of(env: ScriptedEnv, steps: int, seed: int = 0, policy: Policy | None = None):

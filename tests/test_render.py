@@ -14,7 +14,7 @@ from holodata.formats.holonpz import write_holomotion_npz
 from holodata.pack.writer import pack
 from holodata.render.video import render_qpos
 from tests.conftest import run_holo
-from tests.test_outputs import standing_motion
+from tests.helpers import standing_motion
 
 HEADLESS = ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")
 NO_BACKEND = {"MUJOCO_GL": "glfw"}  # GLFW needs a display, and HEADLESS takes it away

@@ -119,16 +119,14 @@ def test_wrists_follow_the_hands_turn():
 
 @requires_shared
 def test_no_more_jitter_than_the_gmr_style_loop():
-    """holo's key bodies move no more jerkily than GMR's two-stage IK on the same targets (the benchmark's
-    baseline), although holo also plants the feet."""
-    from benchmarks.bench_retarget import GMRStyle, prepare, quality
-
-    retargeter, scaled, planted = prepare(RUN)
-    holo, _ = retargeter.solve(planted, 50.0)
-    base = GMRStyle(retargeter.model, holo[0], scaled.bodies).solve(scaled)
-    checker = ContactChecker(retargeter.spec)
-    jerk = [quality(retargeter, q, scaled, planted, checker)["jerk_mean"] for q in (holo, base)]
-    assert jerk[0] <= jerk[1]
+    """holo's key bodies move no more jerkily than GMR's two-stage IK on the same targets (the retarget
+    benchmark's baseline, run as a user runs it), although holo also plants the feet."""
+    repo = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, str(repo / "benchmarks" / "bench_retarget.py"), "--clip", str(RUN),
+                          "--repeats", "1", "--json"], env={**os.environ, "PYTHONPATH": str(repo)},
+                         capture_output=True, text=True, timeout=300, check=True)
+    result = json.loads(run.stdout.splitlines()[-1])
+    assert result["holo"]["jerk_mean"] <= result["baseline"]["jerk_mean"]
 
 
 @requires_shared

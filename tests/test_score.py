@@ -219,7 +219,7 @@ def test_a_file_with_nan_is_rejected_by_the_cli_not_an_error(tmp_path):
     from holodata.formats.holonpz import write_holomotion_npz
     from holodata.formats.human import save_human
     from holodata.ingest.importer import import_file
-    from tests.test_motion import spinning_motion
+    from tests.helpers import spinning_motion
 
     write_holomotion_npz(tmp_path / "robot.npz", spinning_motion(T=60))
     with pytest.warns(UserWarning):  # the template skeleton

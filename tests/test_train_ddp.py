@@ -11,7 +11,7 @@ import torch.multiprocessing as mp
 
 from holotrain import ppo
 from holotrain.train import average_normalizers, broadcast_module
-from tests.test_ppo import ScriptedEnv, tiny_policy
+from tests.helpers import ScriptedEnv, tiny_policy
 
 WORLD = 2
 

@@ -12,7 +12,7 @@ from holodata.formats.holonpz import motion_arrays, write_holomotion_npz
 from holodata.formats.motion import RobotMotion
 from holodata.validate import Validator
 from tests.conftest import SHARED_DATA, requires_shared
-from tests.test_motion import spinning_motion
+from tests.helpers import spinning_motion
 
 runner = CliRunner()
 
