@@ -1,4 +1,5 @@
-"""holodata: the data stages of holo (import, retarget, validate, score, pack, catalog). No training code."""
+"""holodata: holo's motion data, in layers: core, formats and render, then the stages in pipeline order (ingest,
+retarget, validate, score, pack, catalog) and the pipeline that runs them. No training code, no torch."""
 
 from importlib.metadata import PackageNotFoundError, version
 

@@ -78,3 +78,6 @@ def test_every_config_file_refuses_an_unknown_key_by_its_dotted_path(tmp_path):
     score.write_text("jerk_maxx = [1, 2]\n")
     with pytest.raises(HoloError, match="unknown config key 'jerk_maxx'"):
         ScoreConfig.from_toml(score)
+    score.write_text("jerk_max = [3000, 1500]\n")  # the config's own check names the file too
+    with pytest.raises(HoloError, match=f"^{score}: jerk_max must be \\[warn, reject\\] with warn ≤ reject"):
+        ScoreConfig.from_toml(score)

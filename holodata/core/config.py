@@ -47,7 +47,8 @@ def dataclass_from_dict(cls: type[T], data: Mapping, *, base: T | None = None,
     base's value); a tuple takes a list; bool, int, float and str fields take a value of that kind (an int
     for a float); other types take the value as it is. Fields `data` leaves out keep `base`'s values, or
     the defaults. An unknown key, a value of the wrong kind or a missing required field is a `HoloError`
-    naming `path` and the key's dotted path (`where` is the prefix of `data`'s keys).
+    naming `path` and the key's dotted path (`where` is the prefix of `data`'s keys); so is a `HoloError`
+    the dataclass itself raises about its values.
     """
     if not isinstance(data, Mapping):
         raise HoloError(path, f"{where or 'the config'} must be a table, got {data!r}")
@@ -63,7 +64,12 @@ def dataclass_from_dict(cls: type[T], data: Mapping, *, base: T | None = None,
             values[name] = inner
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise HoloError(path, f"missing config key {_join(where, name)!r}")
-    return cls(**values)
+    try:
+        return cls(**values)
+    except HoloError as e:  # the dataclass's own check of its values: name the file it came from
+        if e.path is not None or path is None:
+            raise
+        raise HoloError(path, e.problem) from None
 
 
 def check_keys(data: Mapping, known, path: str | os.PathLike | None = None, where: str = "") -> None:

@@ -112,6 +112,11 @@ class ScoreConfig:
     min_duration_s: float = 0.5
     dynamics: bool = True
 
+    def __post_init__(self):
+        for key, (warn, reject) in self.thresholds().items():
+            if warn > reject:
+                raise HoloError(None, f"{key} must be [warn, reject] with warn ≤ reject, got [{warn}, {reject}]")
+
     def thresholds(self) -> dict[str, tuple[float, float]]:
         """Score name → (warn, reject), for every thresholded score."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
@@ -120,11 +125,7 @@ class ScoreConfig:
     @classmethod
     def from_toml(cls, path: str | Path) -> ScoreConfig:
         """Load a TOML file whose top-level keys are field names; pairs are written `[warn, reject]`."""
-        config = dataclass_from_toml(cls, path)
-        for key, (warn, reject) in config.thresholds().items():
-            if warn > reject:
-                raise HoloError(path, f"{key} must be [warn, reject] with warn ≤ reject, got [{warn}, {reject}]")
-        return config
+        return dataclass_from_toml(cls, path)
 
 
 @dataclass(frozen=True)
