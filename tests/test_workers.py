@@ -87,6 +87,10 @@ def test_an_executor_can_stand_in_for_the_worker_count(executor):
     assert sorted(seen) == [0, 1, 2]
 
 
+def test_no_items_start_no_workers():
+    assert run_jobs(math.sqrt, [], SpawnPool(2)) == [] and run_jobs(math.sqrt, [], 2) == []
+
+
 def test_the_initializer_runs_in_every_worker():
     assert run_jobs(_marker, [0, 1], workers=2, initializer=_set_marker) == [("yes", None)] * 2
 

@@ -132,6 +132,8 @@ class SpawnPool:
     initializer: Callable[[], object] | None = None
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], done: Callable[[int, Outcome], None]) -> None:
+        if not items:
+            return
         pool = ProcessPoolExecutor(min(self.workers, len(items)), mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_init_worker,
                                    initargs=(os.getpid(), _picklable(warnings.formatwarning), self.initializer))
@@ -166,7 +168,8 @@ def run_jobs(fn: Callable[[T], R], items: Sequence[T], workers: int | Executor =
     """`fn(item)` for every item; returns (result, None) or (None, one-line error) per item, in order.
 
     workers: a count (more than one: that many spawned processes, where `fn`, the items and `initializer`
-    (per-process set-up, run once in each worker) must be picklable; otherwise this process), or an `Executor`.
+    (per-process set-up, run once in each worker) must be picklable; otherwise this process), or an `Executor`,
+    which brings its own initializer.
     `on_done(index, result, error)` is called in this process as each item finishes (progress bars).
     """
     results: list[Outcome] = [(None, None)] * len(items)
