@@ -26,8 +26,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from holodata.motion import RobotMotion  # noqa: E402
-from holodata.robot import COLLISION_MODELS, build_sim_model, g1  # noqa: E402
+from holodata.core.robot import COLLISION_MODELS, build_sim_model, g1  # noqa: E402
+from holodata.formats.motion import RobotMotion  # noqa: E402
 from holotrain import metrics as M  # noqa: E402
 from holotrain.env.frames import to_local  # noqa: E402
 from holotrain.evaluation.controllers import make_controller  # noqa: E402
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if not WALK.is_file():
         raise SystemExit(f"{CLIPS}: the real clips are needed (../shared/data/g1_csv)")
-    from holodata.convert import convert_file
+    from holodata.ingest.convert import convert_file
 
     motions = {f.stem: convert_file(f) for f in sorted(CLIPS.glob("*.csv"))}
     timing = physics_step_us(motions[WALK.stem], args.envs, args.steps, args.repeats)

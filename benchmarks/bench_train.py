@@ -42,8 +42,8 @@ from mujoco import rollout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from holodata.motion import RobotMotion  # noqa: E402
-from holodata.robot import g1  # noqa: E402
+from holodata.core.robot import g1  # noqa: E402
+from holodata.formats.motion import RobotMotion  # noqa: E402
 from holotrain.env import EnvConfig, MotionListSource, TrackingEnv, tracking_env  # noqa: E402
 from holotrain.train import compact_env  # noqa: E402
 
@@ -144,7 +144,7 @@ def bare_runners(env_models: list[mujoco.MjModel], physics: dict[str, np.ndarray
 def reference_source() -> MotionListSource:
     """The walking clip when ../shared is there, else 20 s of standing in the default pose."""
     if WALK.is_file():
-        from holodata.convert import convert_file
+        from holodata.ingest.convert import convert_file
 
         return MotionListSource([convert_file(WALK)])
     spec = g1()

@@ -32,7 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from holodata.errors import json_safe
+from holodata.core.files import json_safe
 
 REPO = Path(__file__).resolve().parents[1]
 WALK = REPO.parent / "shared" / "data" / "g1_csv" / "walk1_subject1.csv"

@@ -8,7 +8,7 @@ import warnings
 import typer
 from typer.core import TyperGroup
 
-from holodata.errors import HoloError, one_line_warning
+from holodata.core.errors import HoloError, one_line_warning
 
 from .common import console, fail
 

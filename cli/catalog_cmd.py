@@ -10,11 +10,12 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from holodata.catalog import query, query_sql, read_catalog, summarize, verify_catalog, verify_database
-from holodata.errors import HoloError, atomic_write
-from holodata.integrity import record_checksums
-from holodata.motiondb import MANIFEST, MotionDB
-from holodata.sources import default_catalog_dir, load_sources
+from holodata.catalog.clips import query, query_sql, read_catalog, summarize, verify_catalog, verify_database
+from holodata.catalog.sources import default_catalog_dir, load_sources
+from holodata.core.errors import HoloError
+from holodata.core.files import atomic_write
+from holodata.pack.integrity import record_checksums
+from holodata.pack.motiondb import MANIFEST, MotionDB
 
 from .common import console, fail, print_json, progress, stdout
 
@@ -72,15 +73,9 @@ def _show_catalog(path: Path, json_out: bool) -> None:
 
 def _show_db(path: Path, json_out: bool) -> None:
     with MotionDB(path) as db:
-        by_source: dict[str, list] = {}
-        for c in db.clips:
-            e = by_source.setdefault(c.source, [0, 0, 0.0])
-            e[0] += 1
-            e[1] += c.length
-            e[2] += c.duration_s / 3600
         info = {"db": str(path), "clips": db.num_clips, "frames": db.num_frames, "hours": db.duration_s / 3600,
                 "shards": len(db.shard_files), "bodies_stored": db.has_bodies,
-                "sources": {k: {"clips": v[0], "frames": v[1], "hours": v[2]} for k, v in sorted(by_source.items())}}
+                "sources": {k: vars(v) for k, v in sorted(db.source_totals().items())}}
     if json_out:
         print_json(info)
         return

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
-from holodata.robot import FOOT_BODIES, KEY_BODIES
+from holodata.core.config import dataclass_from_dict
+from holodata.core.robot import FOOT_BODIES, KEY_BODIES
 
 # Observation layout of the report's Table "Observation design": proprioception first
 # (gravity 3, angular velocity 3, joint pos 29, joint vel 29, last action 29 = 93), then the reference
@@ -60,7 +60,7 @@ class PolicyConfig:
     critic_hidden: tuple[int, ...] = (256, 256, 256, 256)
 
     # Auxiliary heads on the pre-MoE hidden state and their loss weights (report, "Auxiliary Losses").
-    # The G1's supervised bodies: contacts of the feet, positions of holodata.robot's key bodies.
+    # The G1's supervised bodies: contacts of the feet, positions of holodata.core.robot's key bodies.
     n_contact_bodies: int = len(FOOT_BODIES)
     n_key_bodies: int = len(KEY_BODIES)
     w_vel: float = 0.01
@@ -96,7 +96,8 @@ class PolicyConfig:
 
     @classmethod
     def paper(cls, **overrides) -> PolicyConfig:
-        """HoloMotion-1's released configuration (report; ANCHORS §6): ~400M parameters, ~7M active."""
+        """HoloMotion-1's released configuration (the report and HoloMotion's code release): ~400M parameters,
+        ~7M active."""
         # The report does not size the shared expert; it is taken as wide as one fine expert.
         values = dict(
             d_model=512, n_heads=8, n_kv_heads=4, n_layers=1, context=32, token_hidden=2048,
@@ -116,9 +117,5 @@ class PolicyConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> PolicyConfig:
-        """Inverse of `dataclasses.asdict`; unknown keys raise TypeError."""
-        d = dict(d)
-        for f in dataclasses.fields(cls):
-            if f.name in d and isinstance(d[f.name], list):
-                d[f.name] = tuple(d[f.name])
-        return cls(**d)
+        """Inverse of `dataclasses.asdict`; unknown keys raise HoloError."""
+        return dataclass_from_dict(cls, d)

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 from holotrain.config import PolicyConfig
 from holotrain.kv_cache import KVCache
 from holotrain.moe import MoE, Routing, SwiGLU, dead_expert_loss
@@ -260,7 +260,7 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
         raise HoloError(path, "not a policy checkpoint (needs 'config' and 'model' entries)")
     try:
         cfg = PolicyConfig.from_dict(ckpt["config"])
-    except (TypeError, ValueError) as e:
+    except (HoloError, TypeError, ValueError) as e:
         raise HoloError(path, f"bad policy config: {e}") from None
     policy = Policy(cfg)
     try:

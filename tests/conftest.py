@@ -21,7 +21,7 @@ if (SHARED / "menagerie").is_dir():
     # No internet here: mujoco-menagerie must use the local copy instead of downloading.
     os.environ.setdefault("MENAGERIE_ROOT", str(SHARED / "menagerie"))
 os.environ.setdefault("MUJOCO_GL", "egl")
-# Shard-verification results (holodata.integrity) go to a folder of this test session, not ~/.cache/holo.
+# Shard-verification results (holodata.pack.integrity) go to a folder of this test session, not ~/.cache/holo.
 if "HOLO_CACHE_DIR" not in os.environ:
     os.environ["HOLO_CACHE_DIR"] = tempfile.mkdtemp(prefix="holo-test-cache-")
     atexit.register(shutil.rmtree, os.environ["HOLO_CACHE_DIR"], ignore_errors=True)
@@ -52,19 +52,3 @@ def run_holo(*args, env: dict | None = None, unset: tuple[str, ...] = (), fsize:
                           preexec_fn=limit_file_size if fsize is not None else None)
 
 
-
-def policy_files(folder: Path, seed: int) -> tuple[Path, Path]:
-    """An untrained compact policy (weights from `seed`), saved as a checkpoint and exported to ONNX in
-    `folder`: (policy.pt, policy.onnx)."""
-    import torch
-
-    from holotrain.config import PolicyConfig
-    from holotrain.export import export_onnx
-    from holotrain.policy import Policy, save_policy
-
-    torch.manual_seed(seed)
-    policy = Policy(PolicyConfig.compact()).eval()
-    ckpt, onnx_path = folder / "policy.pt", folder / "policy.onnx"
-    save_policy(policy, ckpt)
-    export_onnx(policy, onnx_path)
-    return ckpt, onnx_path

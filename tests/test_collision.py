@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from benchmarks.bench_collision import window_metrics
-from holodata.errors import HoloError
-from holodata.robot import build_sim_model, g1
+from holodata.core.errors import HoloError
+from holodata.core.robot import build_sim_model, g1
 from holotrain.env import EnvConfig
 from holotrain.train import TrainConfig
 from tests.conftest import SHARED_DATA, requires_shared
@@ -82,7 +82,7 @@ def test_unknown_collision_model_is_refused():
 @requires_shared
 @pytest.mark.parametrize("clip", ["walk1_subject1", "fallAndGetUp3_subject1"])
 def test_pd_replay_metrics_agree_under_both_collision_models(clip):
-    from holodata.convert import convert_file
+    from holodata.ingest.convert import convert_file
 
     motion = convert_file(SHARED_DATA / "g1_csv" / f"{clip}.csv")
     starts = range(0, motion.num_frames - 100, 500)  # 2 s windows every 10 s

@@ -17,18 +17,18 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata import rotations as rot
-from holodata.catalog import verify_database
-from holodata.convert import convert_file
-from holodata.errors import HoloError
-from holodata.holonpz import write_holomotion_npz
-from holodata.motion import compute_body_states
-from holodata.motiondb import MotionDB, read_manifest
-from holodata.npzio import json_array, load_npz, save_npz
-from holodata.pack import pack, parse_size
-from holodata.robot import g1
+from holodata.catalog.clips import verify_database
+from holodata.core import rotations as rot
+from holodata.core.errors import HoloError
+from holodata.core.npzio import load_npz
+from holodata.core.robot import g1
+from holodata.formats.holonpz import write_holomotion_npz
+from holodata.formats.motion import compute_body_states
+from holodata.ingest.convert import convert_file
+from holodata.pack.motiondb import MotionDB, read_manifest
+from holodata.pack.writer import pack, parse_size
 from tests.conftest import SHARED_DATA, requires_shared
-from tests.holomotion_layout import holomotion_db
+from tests.helpers import holomotion_db, synthetic_npz
 
 pytestmark = requires_shared
 runner = CliRunner()
@@ -49,25 +49,6 @@ def real_db(real_npz, tmp_path_factory) -> Path:
     result = pack(real_npz, db)  # with validation, as `holo pack` does
     assert not result.rejected and len(result.clips) == 3
     return db
-
-
-def synthetic_npz(path: Path, frames: int, seed: int, fps: float = 50.0, extra_meta: dict | None = None) -> Path:
-    """A schema-valid HoloMotion NPZ with random (not FK-consistent) states: for tests of storage only."""
-    spec = g1()
-    rng = np.random.default_rng(seed)
-    B, J = spec.num_bodies, spec.num_dofs
-    quat = rot.quat_normalize(rng.standard_normal((frames, B, 4)))
-    f32 = lambda x: x.astype(np.float32)  # noqa: E731
-    meta = {"motion_key": path.stem, "motion_fps": fps, "num_frames": frames, **(extra_meta or {})}
-    save_npz(path, {
-        "ref_dof_pos": f32(rng.uniform(-1, 1, (frames, J))), "ref_dof_vel": f32(rng.standard_normal((frames, J))),
-        "ref_global_translation": f32(rng.standard_normal((frames, B, 3))),
-        "ref_global_rotation_quat": f32(quat),
-        "ref_global_velocity": f32(rng.standard_normal((frames, B, 3))),
-        "ref_global_angular_velocity": f32(rng.standard_normal((frames, B, 3))),
-        "metadata": json_array(meta),
-    })
-    return path
 
 
 def snapshot(db: Path) -> dict[str, tuple[bytes, int]]:
@@ -172,6 +153,11 @@ def test_source_mix_and_clip_weights(tmp_path):
     assert "dataset_id" not in read_manifest(db_dir)
     with MotionDB(db_dir) as db:
         assert db.sources() == {"amass": 4, "lafan1": 1}
+        totals = db.source_totals()
+        assert (totals["amass"].clips, totals["amass"].frames, totals["lafan1"].frames) == (4, 1300, 1000)
+        assert totals["lafan1"].hours == pytest.approx(1000 / db.clips[-1].fps / 3600)
+        shown = json.loads(runner.invoke(app, ["catalog", "show", str(db_dir), "--json"]).stdout.splitlines()[-1])
+        assert shown["sources"] == {k: vars(v) for k, v in totals.items()}
         src = np.array([c.source for c in db.clips])
         p = db.window_probabilities(300, source_weights={"amass": 1.0, "lafan1": 1.0})
         assert p[src == "amass"].sum() == pytest.approx(0.5) and p[src == "lafan1"].sum() == pytest.approx(0.5)
@@ -305,7 +291,7 @@ def test_bad_databases_give_one_line_errors(tmp_path):
 
 _PACK_CHILD = """
 import sys
-from holodata.pack import pack
+from holodata.pack.writer import pack
 pack(sys.argv[2:], sys.argv[1], shard_size="512KB", with_bodies=True, validate=False)
 """
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from holodata import rotations as rot
-from holodata.robot import build_sim_model, g1
+from holodata.core import rotations as rot
+from holodata.core.robot import build_sim_model, g1
 from holotrain.env import rewards as R
 from holotrain.env.frames import rotation_columns
 from holotrain.env.observations import privileged_obs, reference_obs

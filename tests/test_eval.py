@@ -13,19 +13,20 @@ import torch
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.catalog import clip_row, write_catalog
-from holodata.convert import convert_file
-from holodata.errors import HoloError
-from holodata.holonpz import motion_from_arrays, read_holomotion_npz, write_holomotion_npz
-from holodata.npzio import load_npz
-from holodata.pack import pack
-from holodata.robot import g1
+from holodata.catalog.clips import clip_row, write_catalog
+from holodata.core.errors import HoloError
+from holodata.core.npzio import load_npz
+from holodata.core.robot import g1
+from holodata.formats.holonpz import motion_from_arrays, read_holomotion_npz, write_holomotion_npz
+from holodata.ingest.convert import convert_file
+from holodata.pack.writer import pack
 from holotrain.config import PolicyConfig
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, find_clips, suite_clips
 from holotrain.evaluation.runner import EvalSettings, evaluate, evaluate_clip, render_videos, write_outputs
 from holotrain.policy import Policy, save_policy
-from tests.conftest import SHARED_DATA, policy_files, requires_shared
+from tests.conftest import SHARED_DATA, requires_shared
+from tests.helpers import policy_files
 
 pytestmark = requires_shared
 runner = CliRunner()
@@ -236,7 +237,7 @@ def test_bad_policy_and_missing_motions_are_one_line_errors(clips, tmp_path):
 
 
 def test_an_unreadable_clip_in_the_folder_is_reported_and_the_rest_evaluated(tmp_path):
-    from tests.test_motion import spinning_motion
+    from tests.helpers import spinning_motion
 
     folder = tmp_path / "clips"
     write_holomotion_npz(folder / "good.npz", spinning_motion(T=30))
@@ -252,7 +253,7 @@ def test_an_unreadable_clip_in_the_folder_is_reported_and_the_rest_evaluated(tmp
 
 
 def test_the_same_evaluation_writes_the_same_bytes(tmp_path):
-    from tests.test_motion import spinning_motion
+    from tests.helpers import spinning_motion
 
     write_holomotion_npz(tmp_path / "clips" / "spin.npz", spinning_motion(T=30))
     outs = [tmp_path / name for name in ("a", "b")]
@@ -267,7 +268,7 @@ def test_the_same_evaluation_writes_the_same_bytes(tmp_path):
 
 
 def test_clip_names_in_any_script_keep_their_own_dumps(tmp_path):
-    from tests.test_motion import spinning_motion
+    from tests.helpers import spinning_motion
 
     names = {"走路 walk": 30, "跑步 walk": 40, "a b": 20, "a_b": 25}
     for name, frames in names.items():

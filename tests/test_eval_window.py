@@ -11,16 +11,17 @@ import torch
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.convert import convert_file
-from holodata.holonpz import write_holomotion_npz
-from holodata.npzio import load_npz
-from holodata.pack import pack
-from holodata.robot import g1
+from holodata.core.npzio import load_npz
+from holodata.core.robot import g1
+from holodata.formats.holonpz import write_holomotion_npz
+from holodata.ingest.convert import convert_file
+from holodata.pack.writer import pack
 from holotrain.config import PolicyConfig
 from holotrain.evaluation.clips import find_clips, window_clips
 from holotrain.evaluation.runner import EvalSettings, evaluate, evaluate_clip
 from holotrain.policy import Policy, save_policy
-from tests.conftest import SHARED_DATA, policy_files, requires_shared
+from tests.conftest import SHARED_DATA, requires_shared
+from tests.helpers import policy_files
 
 pytestmark = requires_shared
 runner = CliRunner()

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from tests.conftest import requires_shared
-from tests.test_train import WALK_CSV
+from tests.helpers import WALK_CSV
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "learning_check.py"
 METRICS = {"success_rate", "mpkpe_mm", "mpjpe_rad", "root_vel_err_mm_per_frame", "windows"}

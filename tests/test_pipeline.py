@@ -61,7 +61,7 @@ def test_a_changed_stage_parameter_reruns_only_what_depends_on_it(tmp_path):
 
 def test_clips_in_the_database_carry_the_catalogs_source_and_licence_and_sample_by_source(tmp_path):
     from holodata.demo import write_demo_amass
-    from holodata.motiondb import MotionDB
+    from holodata.pack.motiondb import MotionDB
 
     toml = tmp_path / "corpus.toml"
     lines = ['out = "run"']
@@ -104,7 +104,7 @@ def test_bad_pipeline_files_are_refused(tmp_path):
     result = runner.invoke(app, ["run", str(bad)])
     assert result.exit_code == 1 and "no [[sources]]" in result.output
     bad.write_text('out = "x"\nbogus = 1\n[[sources]]\nname = "a"\npaths = ["."]\n')
-    assert "unknown keys ['bogus']" in runner.invoke(app, ["run", str(bad)]).output
+    assert "unknown config key 'bogus'" in runner.invoke(app, ["run", str(bad)]).output
 
 
 def test_a_run_that_packs_nothing_says_so_and_names_no_database(tmp_path):

@@ -3,6 +3,10 @@ resumable; bad input fails with one clear error and writes nothing; the pure hel
 
 import dataclasses
 import json
+import os
+import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -11,29 +15,18 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata import rotations as rot
-from holodata.contacts import ContactChecker
-from holodata.errors import HoloError
-from holodata.holonpz import read_holomotion_npz
-from holodata.human import HumanMotion, resample, save_human, trim
-from holodata.importer import import_file
-from holodata.retarget import (
-    CONFIG_DIR,
-    ContactSettings,
-    Retargeter,
-    _align_quat,
-    _dead_band,
-    build_targets,
-    check_config,
-    config_path_for,
-    detect_contacts,
-    drop_reference_frames,
-    load_config,
-    plant_feet,
-    retarget,
-    retarget_file,
-)
-from holodata.robot import g1
+from holodata.core import rotations as rot
+from holodata.core.contacts import ContactChecker
+from holodata.core.errors import HoloError
+from holodata.core.robot import g1
+from holodata.formats.holonpz import read_holomotion_npz
+from holodata.formats.human import HumanMotion, resample, save_human, trim
+from holodata.ingest.importer import import_file
+from holodata.retarget.clip import drop_reference_frames, retarget, retarget_file, retarget_files
+from holodata.retarget.config import CONFIG_DIR, ContactSettings, check_config, config_path_for, load_config
+from holodata.retarget.rest import align_quat
+from holodata.retarget.solver import Retargeter
+from holodata.retarget.targets import _dead_band, build_targets, detect_contacts, plant_feet
 from holodata.validate import Validator
 from tests.conftest import SHARED_DATA, requires_shared
 
@@ -126,16 +119,14 @@ def test_wrists_follow_the_hands_turn():
 
 @requires_shared
 def test_no_more_jitter_than_the_gmr_style_loop():
-    """holo's key bodies move no more jerkily than GMR's two-stage IK on the same targets (the benchmark's
-    baseline), although holo also plants the feet."""
-    from benchmarks.bench_retarget import GMRStyle, prepare, quality
-
-    rt, scaled, planted = prepare(RUN)
-    holo, _ = rt.solve(planted, 50.0)
-    base = GMRStyle(rt.model, holo[0], scaled.bodies).solve(scaled)
-    checker = ContactChecker(rt.spec)
-    jerk = [quality(rt, q, scaled, planted, checker)["jerk_mean"] for q in (holo, base)]
-    assert jerk[0] <= jerk[1]
+    """holo's key bodies move no more jerkily than GMR's two-stage IK on the same targets (the retarget
+    benchmark's baseline, run as a user runs it), although holo also plants the feet."""
+    repo = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, str(repo / "benchmarks" / "bench_retarget.py"), "--clip", str(RUN),
+                          "--repeats", "1", "--json"], env={**os.environ, "PYTHONPATH": str(repo)},
+                         capture_output=True, text=True, timeout=300, check=True)
+    result = json.loads(run.stdout.splitlines()[-1])
+    assert result["holo"]["jerk_mean"] <= result["baseline"]["jerk_mean"]
 
 
 @requires_shared
@@ -175,10 +166,10 @@ def test_a_lunge_from_a_t_pose_never_self_collides():
     sees coming; the per-frame check still keeps every pair apart."""
     human = resample(trim(quiet_import(SHARED_DATA / "bvh" / "cmu_01_01.bvh"), 0.0, 1.0), 50.0)
     cfg = load_config(config_path_for("cmu"))
-    rt = Retargeter(cfg)
-    targets = build_targets(human, cfg, rt.rest)
-    qpos, _ = rt.solve(plant_feet(targets, human, cfg, rt.rest), 50.0)
-    assert not ContactChecker(rt.spec).scan(qpos).self_collision.any()
+    retargeter = Retargeter(cfg)
+    targets = build_targets(human, cfg, retargeter.rest)
+    qpos, _ = retargeter.solve(plant_feet(targets, human, cfg, retargeter.rest), 50.0)
+    assert not ContactChecker(retargeter.spec).scan(qpos).self_collision.any()
 
 
 @requires_shared
@@ -192,6 +183,41 @@ def test_resume_skips_up_to_date_output_and_redoes_on_config_change(tmp_path):
     edited = tmp_path / "edited.toml"
     edited.write_text(config_path_for("smpl").read_text() + "\n# edited\n")
     assert not retarget_file(clip, tmp_path / "out", config=edited)["skipped"]
+
+
+# Run on a copy of holodata: every file of the retarget package is edited in turn, and the code version that
+# resume (retarget_file) and the pipeline's retarget stage record must change each time.
+_EDIT_EACH_MODULE = """
+import json, sys
+from pathlib import Path
+from holodata.core import stamps
+from holodata.pipeline import STAGE_CODE
+from holodata.retarget.clip import code_version
+
+def versions():
+    stamps.code_version.cache_clear()
+    return code_version(), stamps.code_version(*STAGE_CODE["retarget"])
+
+before, changed = versions(), {}
+for path in sorted(Path(sys.argv[1]).glob("*.py")):
+    text = path.read_text()
+    path.write_text(text + "\\n# edited\\n")
+    after = versions()
+    path.write_text(text)
+    changed[path.name] = [a != b for a, b in zip(before, after)]
+print(json.dumps(changed))
+"""
+
+
+def test_the_resume_code_version_covers_every_module_of_the_package(tmp_path):
+    package = Path(__file__).resolve().parents[1] / "holodata"
+    shutil.copytree(package, tmp_path / "holodata", ignore=shutil.ignore_patterns("__pycache__"))
+    run = subprocess.run([sys.executable, "-c", _EDIT_EACH_MODULE, str(tmp_path / "holodata" / "retarget")],
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(tmp_path)}, capture_output=True, text=True,
+                         timeout=120, check=True)
+    changed = json.loads(run.stdout)
+    assert set(changed) == {p.name for p in (package / "retarget").glob("*.py")} and len(changed) >= 8
+    assert all(resume and stage for resume, stage in changed.values()), changed
 
 
 @requires_shared
@@ -302,6 +328,18 @@ def test_cli_process_pool_then_resume_skips_everything(tmp_path):
 # --- pure helpers --------------------------------------------------------------------------------------------
 
 
+def test_a_batch_refuses_a_second_input_of_one_stem_and_goes_on_past_a_bad_one(tmp_path):
+    first, second = tmp_path / "d1" / "a.npz", tmp_path / "d2" / "a.npz"
+    for f in (first, second):
+        f.parent.mkdir()
+        f.write_bytes(b"not an npz")
+    seen = []
+    rows = retarget_files([first, second], tmp_path / "out", on_done=lambda i, row, error: seen.append(i))
+    assert [r["ok"] for r in rows] == [False, False] and sorted(seen) == [0, 1]
+    assert "would overwrite" not in rows[0]["error"] and str(first) in rows[1]["error"]
+    assert "would overwrite" in rows[1]["error"] and not (tmp_path / "out").exists()
+
+
 def test_dead_band_holds_still_then_drags_at_the_tolerance():
     xy = np.array([[0.0, 0.0], [0.01, 0.0], [0.015, 0.005], [0.10, 0.0], [0.10, 0.0]])
     out = _dead_band(xy, 0.02)
@@ -313,7 +351,7 @@ def test_dead_band_holds_still_then_drags_at_the_tolerance():
 def test_align_quat_maps_one_direction_onto_another():
     for a, b in [([0, 0, -1], [0, 1, 0]), ([1, 0, 0], [1, 0, 0]), ([1, 0, 0], [-1, 0, 0]), ([1, 2, 3], [-2, 0, 1])]:
         a, b = np.array(a, float), np.array(b, float)
-        got = rot.quat_apply(_align_quat(a, b), a / np.linalg.norm(a))
+        got = rot.quat_apply(align_quat(a, b), a / np.linalg.norm(a))
         assert np.allclose(got, b / np.linalg.norm(b), atol=1e-9)
 
 
@@ -347,10 +385,10 @@ def test_drop_reference_frames_removes_a_leading_t_pose_only():
 def test_planted_targets_sit_on_the_floor_and_hold_still():
     human = quiet_import(STAND, fps=50.0)
     cfg = load_config(config_path_for("smpl"))
-    rt = Retargeter(cfg)
-    scaled = build_targets(human, cfg, rt.rest)
-    planted = plant_feet(scaled, human, cfg, rt.rest)
+    retargeter = Retargeter(cfg)
+    scaled = build_targets(human, cfg, retargeter.rest)
+    planted = plant_feet(scaled, human, cfg, retargeter.rest)
     k = [planted.bodies.index(b) for b in cfg.contact.robot]
     assert planted.contact.all()
-    assert np.allclose(planted.pos[:, k, 2], rt.rest.foot_height_m)  # flat sole exactly on z = 0
+    assert np.allclose(planted.pos[:, k, 2], retargeter.rest.foot_height_m)  # flat sole exactly on z = 0
     assert np.ptp(planted.pos[:, k, :2], axis=0).max() <= cfg.contact.slide_tol_m

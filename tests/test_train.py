@@ -11,52 +11,18 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from holodata.errors import HoloError
+from holodata.core.errors import HoloError
 from holotrain import train
 from holotrain.config import PolicyConfig
 from holotrain.env import EnvConfig
 from holotrain.policy import load_policy
 from tests.conftest import SHARED_DATA, requires_shared
-
-WALK_CSV = SHARED_DATA / "g1_csv" / "walk1_subject1.csv"
-
-# A policy of the environment's observation layout, but a few thousand parameters wide.
-TINY_TOML = """
-preset = "compact"
-save_every = 2
-
-[ppo]
-rollout_steps = 4
-epochs = 1
-minibatches = 2
-
-[policy]
-d_model = 16
-n_heads = 2
-n_kv_heads = 1
-token_hidden = 32
-n_experts = 4
-expert_hidden = 8
-shared_hidden = 8
-router_hidden = 32
-head_hidden = 16
-critic_hidden = [32, 32]
-
-[env]
-num_envs = 2
-num_threads = 1
-"""
-
-
-def tiny_config(tmp_path, **overrides) -> train.TrainConfig:
-    path = tmp_path / "tiny.toml"
-    path.write_text(TINY_TOML)
-    return train.load_config(path, **overrides)
+from tests.helpers import TINY_TOML, WALK_CSV, assert_same, tiny_config
 
 
 @pytest.fixture(scope="module")
 def walk_source():
-    from holodata.convert import convert_file
+    from holodata.ingest.convert import convert_file
     from holotrain.env import MotionListSource
 
     return MotionListSource([convert_file(WALK_CSV)])
@@ -91,17 +57,6 @@ def test_config_refuses_unknown_keys_and_presets(tmp_path):
         train.load_config(tmp_path / "missing.toml")
 
 
-def _assert_same(a, b, where=""):
-    if isinstance(a, dict):
-        assert a.keys() == b.keys(), where
-        for k in a:
-            _assert_same(a[k], b[k], f"{where}.{k}")
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), where
-    else:
-        assert a == b, where
-
-
 @requires_shared
 def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, walk_source):
     # Rough terrain, pushes, delays and noise stay on (the tiny config keeps the training randomisation);
@@ -123,8 +78,8 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, walk_sourc
     resumed.run(4)
 
     assert resumed.iteration == straight.iteration == 4
-    _assert_same(resumed.policy.state_dict(), straight.policy.state_dict())
-    _assert_same(resumed.optimizer.state_dict()["state"], straight.optimizer.state_dict()["state"])
+    assert_same(resumed.policy.state_dict(), straight.policy.state_dict())
+    assert_same(resumed.optimizer.state_dict()["state"], straight.optimizer.state_dict()["state"])
     assert resumed.lr_scale == straight.lr_scale
     assert resumed.generator.get_state().equal(straight.generator.get_state())
     assert resumed.env.rng.bit_generator.state == straight.env.rng.bit_generator.state
@@ -135,7 +90,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tmp_path, walk_sourc
     assert load_policy(ckpt).cfg == cfg.policy
 
     # Other motions than those the run was saved with cannot give back its windows.
-    from holodata.convert import convert_file
+    from holodata.ingest.convert import convert_file
     from holotrain.env import MotionListSource
 
     dance = MotionListSource([convert_file(SHARED_DATA / "g1_csv" / "dance1_subject2.csv")])
@@ -163,9 +118,9 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, walk_source
 @requires_shared
 def test_holo_train_two_iterations_then_resume(tmp_path, monkeypatch):
     from cli.app import app
-    from holodata.convert import convert_file
-    from holodata.holonpz import write_holomotion_npz
-    from holodata.pack import pack
+    from holodata.formats.holonpz import write_holomotion_npz
+    from holodata.ingest.convert import convert_file
+    from holodata.pack.writer import pack
 
     npz = write_holomotion_npz(tmp_path / "walk1_subject1.npz", convert_file(WALK_CSV))
     pack([npz], tmp_path / "db")

@@ -13,16 +13,16 @@ from holotrain.evaluation import report
 from holotrain.evaluation.periodic import EVAL_METRICS, spread_windows
 from holotrain.evaluation.runner import EvalSettings, evaluate
 from tests.conftest import requires_shared
-from tests.test_train import WALK_CSV, _assert_same, tiny_config
+from tests.helpers import WALK_CSV, assert_same, tiny_config
 
 pytestmark = requires_shared
 
 
 @pytest.fixture(scope="module")
 def db(tmp_path_factory):
-    from holodata.convert import convert_file
-    from holodata.holonpz import write_holomotion_npz
-    from holodata.pack import pack
+    from holodata.formats.holonpz import write_holomotion_npz
+    from holodata.ingest.convert import convert_file
+    from holodata.pack.writer import pack
 
     root = tmp_path_factory.mktemp("walkdb")
     npz = write_holomotion_npz(root / "walk1_subject1.npz", convert_file(WALK_CSV))
@@ -38,8 +38,8 @@ def test_periodic_eval_reports_holo_evals_numbers_and_leaves_training_bit_exact(
     plain.run(2)
 
     # Training is the same bit for bit: weights, optimiser, every RNG stream, the next observation.
-    _assert_same(evaluated.policy.state_dict(), plain.policy.state_dict())
-    _assert_same(evaluated.optimizer.state_dict()["state"], plain.optimizer.state_dict()["state"])
+    assert_same(evaluated.policy.state_dict(), plain.policy.state_dict())
+    assert_same(evaluated.optimizer.state_dict()["state"], plain.optimizer.state_dict()["state"])
     assert evaluated.generator.get_state().equal(plain.generator.get_state())
     assert evaluated.env.rng.bit_generator.state == plain.env.rng.bit_generator.state
     assert (evaluated.obs.critic_obs == plain.obs.critic_obs).all()

@@ -15,11 +15,11 @@ import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from holodata.errors import HoloError
-from holodata.motion import DEFAULT_FPS, RobotMotion, resample, resample_times
-from holodata.motiondb import MANIFEST, SOURCE_KEY, MotionDB
-from holodata.npzio import load_npz, read_json_array
-from holodata.robot import RobotSpec
+from holodata.core.errors import HoloError
+from holodata.core.npzio import load_npz, read_json_array
+from holodata.core.robot import RobotSpec
+from holodata.formats.motion import DEFAULT_FPS, RobotMotion, resample, resample_times
+from holodata.pack.motiondb import MANIFEST, SOURCE_KEY, MotionDB
 
 CATALOG_FILE = "catalog.parquet"
 # A clip's last window shorter than the others is kept when at least this long (s): shorter, its few
@@ -107,7 +107,7 @@ def suite_clips(suite: str, motions: str | os.PathLike | None = None,
     clips (a database or NPZ, e.g. `holo run`'s output for it). With `motions`, its clips whose dataset is a
     source of the suite (by id or name, any case) are taken. A source without clips is reported missing.
     """
-    from holodata.sources import load_sources
+    from holodata.catalog.sources import load_sources
 
     sources = [s for s in load_sources(catalog_dir).values() if s.suite == suite]
     if not sources:
@@ -192,7 +192,7 @@ _WHOLE_KEEP = 2  # clips kept loaded per process: consecutive windows of one cli
 
 def _whole_clip(clip: EvalClip, spec: RobotSpec, fps: float) -> RobotMotion:
     """The whole clip of `clip` at `fps` with its body states, from this process's small cache."""
-    from holodata.holonpz import read_holomotion_npz
+    from holodata.formats.holonpz import read_holomotion_npz
 
     key = (clip.path, clip.key, str(spec.xml_path), fps, _stamp(clip.path))
     if key not in _WHOLE:

@@ -14,8 +14,8 @@ import os
 import time
 from dataclasses import dataclass
 
-from holodata.errors import HoloError
-from holodata.robot import g1
+from holodata.core.errors import HoloError
+from holodata.core.robot import g1
 from holotrain.evaluation import report
 from holotrain.evaluation.clips import EvalClip, find_clips, window_clips
 from holotrain.evaluation.controllers import TorchPolicy
