@@ -26,12 +26,16 @@ SAMPLE_SOURCES = {
 def run(
     pipeline: Path = typer.Argument(..., help="Pipeline TOML: out, workers, stage options and [[sources]]."),
     workers: int = typer.Option(None, "--workers", "-j", help="Override the config's worker processes."),
+    executor: str = typer.Option(None, "--executor", help="local (worker processes) or ray (Ray tasks); "
+                                 "overrides the config's executor."),
+    address: str = typer.Option(None, "--address", help="Ray cluster to join: auto or ray://host:port "
+                                "(default: a local Ray instance on 127.0.0.1)."),
     json_out: bool = typer.Option(False, "--json", help="Print the run summary as JSON."),
 ) -> None:
     """Run import → retarget → validate → score → pack → catalog over a corpus. Stages whose inputs,
     parameters and code are unchanged are skipped, so rerunning after an interruption finishes the job.
 
-    Example: holo run corpus.toml --workers 2
+    Example: holo run corpus.toml --workers 2        (or on Ray: holo run corpus.toml --executor ray)
     """
     try:
         config = load_pipeline(pipeline)
@@ -39,7 +43,7 @@ def run(
         fail(e)
     if workers:
         config = dataclasses.replace(config, workers=workers)
-    _run(config, json_out)
+    _run(_with_executor(config, executor, address), json_out)
 
 
 def demo(
@@ -47,6 +51,9 @@ def demo(
     data: Path = typer.Option(None, "--data", help="Use real data instead of the generated walk: a folder "
                               "with amass/, bvh/, g1_csv/ subfolders (e.g. ../shared/data)."),
     workers: int = typer.Option(1, "--workers", "-j", help="Worker processes."),
+    executor: str = typer.Option("local", "--executor", help="local (worker processes) or ray (Ray tasks)."),
+    address: str = typer.Option(None, "--address", help="Ray cluster to join: auto or ray://host:port "
+                                "(default: a local Ray instance on 127.0.0.1)."),
     json_out: bool = typer.Option(False, "--json", help="Print the run summary as JSON."),
 ) -> None:
     """Run the whole pipeline with no set-up: a procedurally generated walk (an AMASS-style file on the
@@ -64,7 +71,15 @@ def demo(
                         for sub in sorted(data.iterdir()) if sub.is_dir())
         if not sources:
             fail(HoloError(data, "no source folders inside"))
-    _run(PipelineConfig(out=out, sources=sources, workers=workers), json_out)
+    _run(_with_executor(PipelineConfig(out=out, sources=sources, workers=workers), executor, address), json_out)
+
+
+def _with_executor(config: PipelineConfig, executor: str | None, address: str | None) -> PipelineConfig:
+    changes = {k: v for k, v in (("executor", executor), ("address", address)) if v is not None}
+    try:
+        return dataclasses.replace(config, **changes)
+    except HoloError as e:
+        fail(e)
 
 
 def _run(config: PipelineConfig, json_out: bool) -> None:

@@ -2,7 +2,8 @@
 
 Per clip, each stage writes one artifact under the run folder and a stamp beside it (`holodata.core.stamps`); a
 stage is skipped when its stamp matches its inputs' sha256, its parameters and its code version. Clips run
-in worker processes; the database and the catalog are built at the end from the stamped artifacts, so a
+in worker processes (`executor = "local"`) or as Ray tasks (`executor = "ray"`, `holodata.core.raypool`) on the
+same stage functions and stamps; the database and the catalog are built at the end from the stamped artifacts, so a
 run killed at any point (even `kill -9`) is finished by running it again, with the same result.
 
 Layout of a run folder:
@@ -28,11 +29,12 @@ from holodata.core.errors import HoloError, error_line
 from holodata.core.files import sha256_file, write_text_atomic
 from holodata.core.inputs import expand_inputs
 from holodata.core.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
-from holodata.core.workers import per_process, run_jobs
+from holodata.core.workers import Executor, per_process, run_jobs
 
 ROBOT_SUFFIXES = (".csv", ".pkl")
 HUMAN_SUFFIXES = (".bvh",)
 INPUT_SUFFIXES = (".npz", ".csv", ".bvh", ".pkl")
+EXECUTORS = ("local", "ray")
 # The code each stage's output depends on: editing one of these modules redoes that stage.
 STAGE_CODE = {
     "import": ("holodata.ingest.importer", "holodata.formats.smpl", "holodata.formats.bvh", "holodata.formats.human"),
@@ -61,11 +63,18 @@ class Source:
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """Everything a run depends on. Paths are relative to the config file's folder when loaded from TOML."""
+    """Everything a run depends on. Paths are relative to the config file's folder when loaded from TOML.
+
+    executor: "local" (`workers` processes on this machine) or "ray" (Ray tasks; `address` None starts a local
+    Ray instance of `workers` CPUs, "auto" or "ray://host:port" joins a running cluster). Neither changes
+    any output: the database and catalog are the same bytes either way.
+    """
 
     out: Path
     sources: tuple[Source, ...]
     workers: int = 1
+    executor: str = "local"
+    address: str | None = None
     import_fps: float | None = None
     retarget_config: str | None = None
     strict_validate: bool = False
@@ -74,6 +83,10 @@ class PipelineConfig:
     compression: str = "lzf"
     with_bodies: bool = True
     pack_decisions: tuple[str, ...] = ("accept", "warn")
+
+    def __post_init__(self):
+        if self.executor not in EXECUTORS:
+            raise HoloError(None, f"executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
 
 
 def load_pipeline(path: str | os.PathLike) -> PipelineConfig:
@@ -257,6 +270,7 @@ class RunSummary:
 
 def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] | None = None) -> RunSummary:
     """Run every stage over the corpus; `on_clip` is called as each clip finishes (for progress)."""
+    workers = _executor(config)
     jobs = collect_jobs(config)
     if not jobs:
         raise HoloError(None, "the pipeline's sources hold no input files")
@@ -270,7 +284,7 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
         job = jobs[i]
         return result or ClipOutcome(job.clip_id, job.source.dataset_name, str(job.path), ok=False, error=error)
 
-    done = run_jobs(functools.partial(run_clip, config=config), jobs, config.workers,
+    done = run_jobs(functools.partial(run_clip, config=config), jobs, workers,
                     on_done=None if on_clip is None else lambda i, r, e: on_clip(outcome(i, r, e)))
     outcomes = [outcome(i, r, e) for i, (r, e) in enumerate(done)]
     packable, not_packed = _packable(outcomes, config)
@@ -289,6 +303,16 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
     write_run_catalog(outcomes, jobs, config, shards, catalog)
     packed = [c for c in packable if c not in not_packed]
     return RunSummary(outcomes, packed, not_packed, db if packed else None, catalog)
+
+
+def _executor(config: PipelineConfig) -> int | Executor:
+    """The local worker count, or a `RayPool` (whose absence of Ray fails the run here, before any work)."""
+    if config.executor == "local":
+        return config.workers
+    from holodata.core.raypool import RayPool, require_ray
+
+    require_ray()
+    return RayPool(config.address, num_cpus=config.workers)
 
 
 def _packable(outcomes: list[ClipOutcome], config: PipelineConfig) -> tuple[list[str], dict[str, str]]:
