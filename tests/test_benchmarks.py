@@ -13,6 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 # The cheapest settings of benchmarks that need no ../shared data.
 QUICK = {
     "bench_motion.py": ["--frames", "200"],
+    "bench_pipeline.py": ["--clips", "2"],
     "bench_train_ppo.py": ["--envs", "4", "--minibatches", "2", "--repeats", "1", "--no-iteration"],
 }
 

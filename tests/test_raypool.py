@@ -4,6 +4,7 @@ Every Ray instance here is bound to 127.0.0.1, has one or two CPUs, and is shut 
 """
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -11,6 +12,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
+from holodata.core.raypool import RayPool
+from holodata.core.workers import per_process
 from holodata.demo import write_demo_amass
 
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'holo[ray]')")
@@ -71,3 +74,22 @@ def test_executor_ray_in_the_toml_without_ray_installed_is_one_line_saying_how(t
     toml.write_text(bad)
     result = runner.invoke(app, ["run", str(toml)])
     assert result.exit_code == 1 and "executor must be one of local, ray, got 'spark'" in result.output
+
+
+@per_process()
+def _model(seed: int) -> list:
+    return [seed]  # stands for a retargeter or scorer: a new object each time it is built
+
+
+def _which_model(i: int) -> tuple[int, int]:
+    return os.getpid(), id(_model(0))
+
+
+def test_ray_workers_build_their_per_process_state_once_not_once_per_item():
+    got = {}
+    RayPool(num_cpus=1).map(_which_model, list(range(30)), lambda i, outcome: got.update({i: outcome[0]}))
+    assert not ray.is_initialized()
+    assert len(got) == 30
+    pids = {pid for pid, _ in got.values()}
+    builds = {pair for pair in got.values()}
+    assert len(builds) == len(pids) <= 3  # one build per worker process, a few workers for 30 items
