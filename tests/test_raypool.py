@@ -5,7 +5,9 @@ Every Ray instance here is bound to 127.0.0.1, has one or two CPUs, and is shut 
 
 import json
 import os
+import signal
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -15,6 +17,7 @@ from cli.app import app
 from holodata.core.raypool import RayPool
 from holodata.core.workers import per_process
 from holodata.demo import write_demo_amass
+from holodata.pipeline import load_pipeline, run_pipeline
 
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'holo[ray]')")
 
@@ -93,3 +96,69 @@ def test_ray_workers_build_their_per_process_state_once_not_once_per_item():
     pids = {pid for pid, _ in got.values()}
     builds = {pair for pair in got.values()}
     assert len(builds) == len(pids) <= 3  # one build per worker process, a few workers for 30 items
+
+
+def _count_then_fail(log: str) -> None:
+    with open(log, "a") as f:
+        f.write(f"{os.getpid()}\n")
+    raise ValueError("bad clip")
+
+
+def _die_once(marker: str) -> str:
+    if not os.path.exists(marker):
+        Path(marker).write_text("died")
+        os.kill(os.getpid(), signal.SIGKILL)  # as the OOM killer or a user's kill -9 would
+    return "second try"
+
+
+def outcomes(pool: RayPool, fn, items: list) -> dict:
+    got = {}
+    pool.map(fn, items, lambda i, outcome: got.update({i: outcome}))
+    assert not ray.is_initialized()
+    return got
+
+
+def test_an_item_that_fails_for_its_own_reason_is_recorded_once_and_not_retried(tmp_path):
+    log = tmp_path / "calls.log"
+    assert outcomes(RayPool(num_cpus=1), _count_then_fail, [str(log)]) == {0: (None, "ValueError: bad clip")}
+    assert len(log.read_text().splitlines()) == 1
+
+
+def test_a_worker_killed_with_kill_9_is_retried_and_without_retries_fails_only_its_item(tmp_path):
+    assert outcomes(RayPool(num_cpus=1), _die_once, [str(tmp_path / "a")]) == {0: ("second try", None)}
+    got = outcomes(RayPool(num_cpus=1, max_retries=0), _die_once, [str(tmp_path / "b"), str(tmp_path / "b")])
+    results = sorted(str(r) for r, _ in got.values())
+    errors = [e for _, e in got.values() if e is not None]
+    assert results == ["None", "second try"] and len(errors) == 1 and "\n" not in errors[0], got
+
+
+def test_a_node_removed_mid_run_leaves_the_outputs_of_an_uninterrupted_local_run(tmp_path, monkeypatch):
+    from ray.cluster_utils import Cluster
+
+    # Ray turns a loopback address given to ray.init into this machine's address (which the nodes, bound to
+    # 127.0.0.1, do not listen on) unless multi-node clusters are off for the host: keep all on the loopback.
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    monkeypatch.setattr("ray._private.ray_constants.ENABLE_RAY_CLUSTER", False)
+
+    config = load_pipeline(corpus(tmp_path, walks=4))
+    run_pipeline(config)
+    reference = run_state(config.out)
+    config.out.rename(tmp_path / "local")
+    node = {"num_cpus": 1, "node_ip_address": "127.0.0.1"}
+    cluster = Cluster(initialize_head=True, head_node_args={**node, "include_dashboard": False})
+    try:
+        second = cluster.add_node(**node)
+        cluster.wait_for_nodes()
+        seen = []
+
+        def on_clip(outcome) -> None:
+            seen.append(outcome.clip_id)
+            if len(seen) == 1:  # three clips still outstanding, one of them on the second node
+                cluster.remove_node(second)
+
+        summary = run_pipeline(replace(config, executor="ray", address=cluster.address), on_clip=on_clip)
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    assert len(seen) == 5 and [o.clip_id for o in summary.failed] == ["walk__bad"]
+    assert run_state(config.out) == reference
