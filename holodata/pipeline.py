@@ -312,7 +312,7 @@ def _executor(config: PipelineConfig) -> int | Executor:
     from holodata.core.raypool import RayPool, require_ray
 
     require_ray()
-    return RayPool(config.address, num_cpus=config.workers)
+    return RayPool(config.address, num_cpus=config.workers, shared=config.out)
 
 
 def _packable(outcomes: list[ClipOutcome], config: PipelineConfig) -> tuple[list[str], dict[str, str]]:

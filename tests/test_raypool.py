@@ -5,7 +5,9 @@ Every Ray instance here is bound to 127.0.0.1, has one or two CPUs, and is shut 
 
 import json
 import os
+import shutil
 import signal
+import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -22,6 +24,7 @@ from holodata.pipeline import load_pipeline, run_pipeline
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'holo[ray]')")
 
 runner = CliRunner()
+REPO = Path(__file__).resolve().parents[1]
 
 
 def corpus(tmp_path: Path, walks: int = 2, executor: str | None = None) -> Path:
@@ -132,13 +135,17 @@ def test_a_worker_killed_with_kill_9_is_retried_and_without_retries_fails_only_i
     assert results == ["None", "second try"] and len(errors) == 1 and "\n" not in errors[0], got
 
 
+def loopback(monkeypatch) -> None:
+    """Ray turns a loopback address given to ray.init into this machine's address (which nodes bound to
+    127.0.0.1 do not listen on) unless multi-node clusters are off for the host: keep all on the loopback."""
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    monkeypatch.setattr("ray._private.ray_constants.ENABLE_RAY_CLUSTER", False)
+
+
 def test_a_node_removed_mid_run_leaves_the_outputs_of_an_uninterrupted_local_run(tmp_path, monkeypatch):
     from ray.cluster_utils import Cluster
 
-    # Ray turns a loopback address given to ray.init into this machine's address (which the nodes, bound to
-    # 127.0.0.1, do not listen on) unless multi-node clusters are off for the host: keep all on the loopback.
-    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
-    monkeypatch.setattr("ray._private.ray_constants.ENABLE_RAY_CLUSTER", False)
+    loopback(monkeypatch)
 
     config = load_pipeline(corpus(tmp_path, walks=4))
     run_pipeline(config)
@@ -157,8 +164,37 @@ def test_a_node_removed_mid_run_leaves_the_outputs_of_an_uninterrupted_local_run
                 cluster.remove_node(second)
 
         summary = run_pipeline(replace(config, executor="ray", address=cluster.address), on_clip=on_clip)
+        ray.shutdown()
+        # With no address, a local instance of its own, though this cluster still runs on the machine.
+        beside = outcomes(RayPool(num_cpus=1), _which_model, [0])
     finally:
         ray.shutdown()
         cluster.shutdown()
     assert len(seen) == 5 and [o.clip_id for o in summary.failed] == ["walk__bad"]
     assert run_state(config.out) == reference
+    assert beside[0][1] is None
+
+
+def test_a_run_folder_the_nodes_do_not_see_is_refused_in_one_line(tmp_path, monkeypatch):
+    from ray.cluster_utils import Cluster
+
+    if shutil.which("unshare") is None or subprocess.run(["unshare", "-m", "true"]).returncode != 0:
+        pytest.skip("needs unshare -m (a mount namespace) to give the driver a run folder of its own")
+    loopback(monkeypatch)
+    toml = corpus(tmp_path, walks=1)
+    run = tmp_path / "run"
+    run.mkdir()
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "node_ip_address": "127.0.0.1",
+                                                            "include_dashboard": False})
+    # The driver's run folder is a tmpfs of its own: the same path as the node's, not the same storage.
+    driver = (f'mount -t tmpfs none "{run}" && exec "{sys.executable}" -m cli.app run "{toml}" --executor ray '
+              f"--address {cluster.address}")
+    try:
+        result = subprocess.run(["unshare", "-m", "sh", "-c", driver], cwd=REPO, capture_output=True, text=True,
+                                timeout=120, env={**os.environ, "COLUMNS": "300"})
+    finally:
+        cluster.shutdown()
+    assert result.returncode == 1
+    last = result.stdout.strip().splitlines()[-1] if result.stdout.strip() else result.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: {run}: not shared with Ray node 127.0.0.1 (FileNotFoundError"), result
+    assert not (run / "robot").exists()

@@ -11,14 +11,20 @@ One Ray task per item, running the same `fn` the local pool runs (so the same st
 - Per-process state is built through `per_process`, as in the local pool: a Ray worker process runs many
   tasks, so a model is built once per worker, not once per item.
 - An interrupt (Ctrl-C) cancels every outstanding task before it propagates.
+- Outputs go to a folder every node must see (`shared`): before any item runs, each node reads a probe file
+  this process wrote there and writes one back; a node that cannot refuses the run with one line.
 """
 
 from __future__ import annotations
 
+import secrets
+import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from holodata.core.errors import HoloError, error_line
+from holodata.core.files import write_text_atomic
 from holodata.core.workers import Outcome, R, T, _call, per_process
 
 INSTALL_HINT = "the ray executor needs Ray: pip install 'holo[ray]'"
@@ -49,12 +55,14 @@ def _task(fn: Callable[[T], R], initializer: Callable[[], object] | None, item: 
 @dataclass(frozen=True)
 class RayPool:
     """Items as Ray tasks. address: None (a local instance of `num_cpus` CPUs on 127.0.0.1), "auto" or
-    "ray://host:port" (a running cluster). max_retries: re-runs of a task whose worker or node died."""
+    "ray://host:port" (a running cluster). max_retries: re-runs of a task whose worker or node died.
+    shared: the folder the items write to, which every node must see (checked first), or None."""
 
     address: str | None = None
     num_cpus: int = 2
     initializer: Callable[[], object] | None = None
     max_retries: int = 3
+    shared: Path | None = None
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], done: Callable[[int, Outcome], None]) -> None:
         if not items:
@@ -62,6 +70,8 @@ class RayPool:
         ray = require_ray()
         started = connect(self.address, self.num_cpus)
         try:
+            if self.shared is not None:
+                check_shared(Path(self.shared))
             task = ray.remote(_task).options(max_retries=self.max_retries, retry_exceptions=False)
             fn_ref = ray.put(fn)  # sent once, not with every item
             index = {task.remote(fn_ref, self.initializer, item): i for i, item in enumerate(items)}
@@ -92,6 +102,48 @@ def connect(address: str | None, num_cpus: int) -> bool:
     if address:
         ray.init(address=address, log_to_driver=False, logging_level="WARNING")
         return False
-    ray.init(num_cpus=max(1, num_cpus), include_dashboard=False, log_to_driver=False, logging_level="WARNING",
-             _node_ip_address="127.0.0.1")
+    # address="local": an instance of its own even where a cluster already runs on this machine.
+    ray.init(address="local", num_cpus=max(1, num_cpus), include_dashboard=False, log_to_driver=False,
+             logging_level="WARNING", _node_ip_address="127.0.0.1")
     return True
+
+
+_PROBE = ".holo-probe"
+
+
+def _probe(folder: str, token: str, name: str) -> str | None:
+    """On one node: None when it reads `token` from the driver's probe file and wrote its own, else why not."""
+    try:
+        if (Path(folder) / "driver").read_text() != token:
+            return "it sees another folder at that path"
+        write_text_atomic(Path(folder) / name, token)
+    except OSError as e:
+        return error_line(e)
+    return None
+
+
+def check_shared(folder: Path) -> None:
+    """Refuse (HoloError) unless every alive node of the connected cluster can read what this process writes
+    in `folder`, and this process can read what each node writes there."""
+    ray = require_ray()
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    probes = folder / _PROBE
+    probes.mkdir(parents=True, exist_ok=True)
+    token = secrets.token_hex(8)
+    write_text_atomic(probes / "driver", token)
+    nodes = [n for n in ray.nodes() if n["Alive"]]
+    probe = ray.remote(_probe)
+    try:
+        refs = [probe.options(num_cpus=0, max_retries=0,
+                              scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
+                .remote(str(probes), token, n["NodeID"]) for n in nodes]
+        for node, why in zip(nodes, ray.get(refs), strict=True):
+            back = probes / node["NodeID"]
+            if why is None and not (back.is_file() and back.read_text() == token):
+                why = "what it wrote there is not seen here"
+            if why is not None:
+                raise HoloError(folder, f"not shared with Ray node {node['NodeManagerAddress']} ({why}): put the "
+                                "run folder (`out`) on storage every node mounts at the same path (NFS, a bucket)")
+    finally:
+        shutil.rmtree(probes, ignore_errors=True)
