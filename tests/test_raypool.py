@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.core.raypool import RayPool
+from holodata.core.raypool import RayPool, connect
 from holodata.core.workers import per_process
 from holodata.demo import write_demo_amass
 from holodata.pipeline import load_pipeline, run_pipeline
@@ -198,3 +199,23 @@ def test_a_run_folder_the_nodes_do_not_see_is_refused_in_one_line(tmp_path, monk
     last = result.stdout.strip().splitlines()[-1] if result.stdout.strip() else result.stderr.strip().splitlines()[-1]
     assert last.startswith(f"error: {run}: not shared with Ray node 127.0.0.1 (FileNotFoundError"), result
     assert not (run / "robot").exists()
+
+
+def _slow_mark(path: str) -> str:
+    time.sleep(0.5)
+    Path(path).write_text("done")
+    return path
+
+
+def test_an_interrupt_cancels_every_outstanding_task(tmp_path):
+    def interrupt(i: int, outcome) -> None:
+        raise KeyboardInterrupt  # Ctrl-C while the first result is being reported
+
+    connect(None, 1)  # joined, so the pool leaves the instance running: only cancelling stops the other tasks
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            RayPool(num_cpus=1).map(_slow_mark, [str(tmp_path / f"{i}") for i in range(8)], interrupt)
+        time.sleep(3.0)  # time for five more of them to finish, were they left to run
+    finally:
+        ray.shutdown()
+    assert len(list(tmp_path.iterdir())) <= 2
