@@ -59,6 +59,7 @@ COMMAND_MODULES = [
     ".export_cmd",
     ".train_cmd",
     ".eval_cmd",
+    ".report_cmd",
 ]
 
 for _name in COMMAND_MODULES:

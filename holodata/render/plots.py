@@ -7,6 +7,7 @@ counts are whole numbers, and a set of equal values (all zero, say) still gets a
 
 from __future__ import annotations
 
+import io
 import math
 import os
 from collections.abc import Sequence
@@ -53,14 +54,31 @@ def _bins(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return edges
 
 
-def save_png(fig, path: str | os.PathLike) -> Path:
-    """Write `fig` as a PNG, atomically, and release it."""
-    path = Path(path)
+def png_bytes(fig) -> bytes:
+    """`fig` as PNG bytes; the figure is released."""
+    buf = io.BytesIO()
     try:
-        with atomic_write(path) as tmp:
-            fig.savefig(tmp, dpi=90, format="png")
+        fig.savefig(buf, dpi=90, format="png")
     finally:
         _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def image_png(image: np.ndarray) -> bytes:
+    """An RGB image (H, W, 3) uint8 as PNG bytes."""
+    from matplotlib.image import imsave
+
+    buf = io.BytesIO()
+    imsave(buf, image, format="png")
+    return buf.getvalue()
+
+
+def save_png(fig, path: str | os.PathLike) -> Path:
+    """Write `fig` as a PNG, atomically, and release it."""
+    data = png_bytes(fig)
+    path = Path(path)
+    with atomic_write(path) as tmp:
+        tmp.write_bytes(data)
     return path
 
 

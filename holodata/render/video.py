@@ -150,3 +150,18 @@ def write_mp4(frames: np.ndarray, fps: float, out: str | os.PathLike) -> Path:
                 else f"exit status {run.returncode}"
             raise OSError(f"ffmpeg: {why}")
     return out
+
+
+def first_frame(path: str | os.PathLike) -> np.ndarray:
+    """The first frame of a video file as RGB (H, W, 3) uint8 (ffmpeg from the imageio-ffmpeg wheel)."""
+    import imageio_ffmpeg
+
+    try:
+        frames = imageio_ffmpeg.read_frames(str(path))
+        meta = next(frames)
+        frame = next(frames)
+        frames.close()
+    except (RuntimeError, OSError, StopIteration) as e:
+        raise HoloError(path, f"not a readable video ({' '.join(str(e).split()) or 'no frames'})") from None
+    width, height = meta["size"]
+    return np.frombuffer(frame, dtype=np.uint8).reshape(height, width, 3)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 from holodata.core.files import atomic_write
@@ -39,16 +40,19 @@ def write_parquet(rows: list[dict], path: Path) -> Path:
 
 def write_histograms(rows: list[dict], config: ScoreConfig, folder: Path) -> list[Path]:
     """One PNG per score across the set (`holodata.render.plots.histogram`), warn and reject thresholds drawn."""
+    return [save_png(fig, folder / f"{name}.png") for name, fig in histograms(rows, config)]
+
+
+def histograms(rows: list[dict], config: ScoreConfig, names: list[str] | None = None) -> Iterator[tuple[str, object]]:
+    """(score name, figure) for the composite score and each named score (or those of `names`) that some clip
+    has, warn and reject thresholds drawn."""
     thresholds = config.thresholds()
-    names = [Path(r["file"]).stem for r in rows]
-    written = []
-    for name in ["score", *score_columns(rows)]:
+    clips = [Path(r["file"]).stem for r in rows]
+    for name in names if names is not None else ["score", *score_columns(rows)]:
         values = [r[name] if isinstance(r.get(name), float) else math.nan for r in rows]
         if any(math.isfinite(v) for v in values):
             lines = list(zip(("warn", "reject"), thresholds.get(name, ()), strict=False))
-            written.append(save_png(histogram(values, names, name, UNITS.get(name, ""), lines),
-                                    folder / f"{name}.png"))
-    return written
+            yield name, histogram(values, clips, name, UNITS.get(name, ""), lines)
 
 
 def score_columns(rows: list[dict]) -> list[str]:
