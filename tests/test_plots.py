@@ -66,3 +66,18 @@ def test_a_bar_chart_of_an_all_zero_metric_has_a_readable_axis():
     assert ax.get_ylim() == (0.0, 1.0)  # not an empty ±0.04 axis
     assert [t.get_text() for t in ax.texts] == ["0", "0", "n/a"]
 
+
+
+def test_long_clip_names_stay_inside_the_figure_and_keep_their_ends():
+    from holodata.render.plots import histogram
+
+    names = ["amass__accad_c17_run_change_direction_smplx_stageii", "g1_csv__walk1_subject1"]
+    fig = histogram([0.2, 0.4], names, "skate_ratio", "share of foot-frames")
+    fig.canvas.draw()
+    labels = fig.axes[0].get_yticklabels()
+    box = fig.bbox
+    assert all(t.get_window_extent().x0 >= box.x0 for t in labels)
+    texts = [t.get_text() for t in labels]
+    assert "g1_csv__walk1_subject1" in texts
+    long = next(t for t in texts if t.startswith("amass__"))
+    assert long.endswith("stageii") and "…" in long

@@ -110,7 +110,7 @@ def test_the_report_holds_the_runs_numbers_and_embeds_everything(folders, tmp_pa
     _self_contained(page)
     assert "http://" not in text and "https://" not in text
     # One clip drawn as two frames; a video per evaluated clip, as MP4, embedded.
-    assert sum(1 for t, a in page.tags if t == "img" and a.get("width") == "240") == 2
+    assert sum(1 for t, a in page.tags if t == "img" and a.get("width") == "210") == 2
     videos = [a["src"] for t, a in page.tags if t == "video"]
     assert len(videos) == 2 and all(v.startswith("data:video/mp4;base64,") for v in videos)
     # Same input, same bytes.

@@ -30,6 +30,17 @@ def _pyplot():
     return plt
 
 
+LABEL_MAX = 32  # characters of a clip's name on an axis; a longer one keeps its start and end
+
+
+def short_label(name: str, width: int = LABEL_MAX) -> str:
+    """`name` cut in the middle to `width` characters, so that a long clip name cannot push a plot off its figure."""
+    if len(name) <= width:
+        return name
+    head = (width - 1) // 2
+    return f"{name[:head]}…{name[len(name) - (width - 1 - head):]}"
+
+
 def _span(lo: float, hi: float, marks: Sequence[float] = ()) -> tuple[float, float]:
     """Axis limits around data in [lo, hi], with a margin. Equal values are shown from 0 to past them, or,
     when all are 0, to past the `marks` (thresholds) or to 1: scores are mostly non-negative, and the
@@ -97,7 +108,7 @@ def histogram(values: Sequence[float], names: Sequence[str], title: str, unit: s
     if strip:
         order = np.argsort(x, kind="stable")
         ax.scatter(x[order], np.arange(len(x)), color="#4c72b0", zorder=3)
-        ax.set_yticks(np.arange(len(x)), [pairs[i][1] for i in order], fontsize=7)
+        ax.set_yticks(np.arange(len(x)), [short_label(pairs[i][1]) for i in order], fontsize=7)
         ax.set_ylim(-0.7, len(x) - 0.3)
         ax.grid(axis="x", alpha=0.3)
     else:

@@ -20,6 +20,8 @@ CATALOG = "catalog.parquet"
 WORST = 10  # clips listed in the worst-clips table
 _RANK = {"error": 0, "reject": 1, "warn": 2, "accept": 3}
 THUMB_SIZE = (240, 180)  # pixels of each rendered frame
+THUMB_WIDTH = 210  # CSS pixels it is shown at: four in a row on a 1000-pixel window
+PLOT_WIDTH = 440  # CSS pixels of a histogram (drawn 495 wide): two side by side on a 1000-pixel window
 
 
 def is_run(folder: Path) -> bool:
@@ -61,8 +63,14 @@ def sources_section(rows: list[dict]) -> Section:
     body = table(["source", "clips", "hours", "accepted clips", "accepted hours", "accepted share"],
                  [[s.source_dataset, s.clips, round(s.hours, 4), s.accepted_clips, round(s.accepted_hours, 4),
                    f"{100 * s.accepted_share:.0f} %"] for s in summary], total_last=True)
-    return Section("Clips per source", note("Accepted: packed into the database (decisions accept and warn that "
-                                            "passed validation).") + body)
+    counts = {d: sum(_decision(r) == d for r in rows) for d in _RANK}
+    total = summary[-1]
+    headline = (f"{total.clips} clips ({total.hours:.3g} h) from {len(summary) - 1} source"
+                f"{'s' if len(summary) != 2 else ''}: {total.accepted_clips} packed into the database "
+                f"({total.accepted_hours:.3g} h); {counts['accept']} accepted, {counts['warn']} with warnings, "
+                f"{counts['reject']} rejected, {counts['error']} failed.")
+    return Section("Clips per source", note(headline) + body + note(
+        "Accepted: packed into the database (decisions accept and warn that passed validation)."))
 
 
 def histogram_section(rows: list[dict]) -> Section:
@@ -72,8 +80,8 @@ def histogram_section(rows: list[dict]) -> Section:
     flagged = set().union(*(reason_names(_reasons(r).split("; ")) for r in rows if r.get("reasons")))
     config = ScoreConfig()
     figs = [(name, png_bytes(fig)) for name, fig in histograms(score_rows, config)]
-    top = [figure(png, name, shown=False) for name, png in figs if name == "score" or name in flagged]
-    rest = [figure(png, name, shown=False) for name, png in figs if name != "score" and name not in flagged]
+    top = [figure(png, name, PLOT_WIDTH, shown=False) for name, png in figs if name == "score" or name in flagged]
+    rest = [figure(png, name, PLOT_WIDTH, shown=False) for name, png in figs if name != "score" and name not in flagged]
     body = note("One point per clip (a histogram for more than a dozen); dashed lines: holo's default warn and "
                 "reject thresholds.") + grid(top)
     if rest:
@@ -120,7 +128,7 @@ def thumbnails_section(folder: Path, rows: list[dict], clips: int, frames: int) 
         except (HoloError, OSError, ValueError) as e:
             problems.append(error_line(e))
             continue
-        cells = [figure(image_png(img), f"frame {i} ({i / motion.fps:.1f} s)", THUMB_SIZE[0])
+        cells = [figure(image_png(img), f"frame {i} ({i / motion.fps:.1f} s)", THUMB_WIDTH)
                  for i, img in zip(idx, images, strict=True)]
         strips.append(f'<h3><span class="{_decision(r)}">{_decision(r)}</span> · {esc(r["clip_id"])} '
                       f"({len(motion.qpos())} frames at {motion.fps:g} fps)</h3>{grid(cells)}")
