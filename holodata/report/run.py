@@ -77,7 +77,7 @@ def histogram_section(rows: list[dict]) -> Section:
     """The composite score and each score that flagged a clip up front; the others folded away."""
     score_rows = [{"file": r["clip_id"], "score": r.get("score"),
                    **{k[len(SCORE_PREFIX):]: v for k, v in r.items() if k.startswith(SCORE_PREFIX)}} for r in rows]
-    flagged = set().union(*(reason_names(_reasons(r).split("; ")) for r in rows if r.get("reasons")))
+    flagged = set().union(*(reason_names(r["reasons"].split("; ")) for r in rows if r.get("reasons")))
     config = ScoreConfig()
     figs = [(name, png_bytes(fig)) for name, fig in histograms(score_rows, config)]
     top = [figure(png, name, PLOT_WIDTH, shown=False) for name, png in figs if name == "score" or name in flagged]
@@ -130,7 +130,7 @@ def thumbnails_section(folder: Path, rows: list[dict], clips: int, frames: int) 
             continue
         cells = [figure(image_png(img), f"frame {i} ({i / motion.fps:.1f} s)", THUMB_WIDTH)
                  for i, img in zip(idx, images, strict=True)]
-        strips.append(f'<h3><span class="{_decision(r)}">{_decision(r)}</span> · {esc(r["clip_id"])} '
+        strips.append(f'<h3><span class="{esc(_decision(r))}">{esc(_decision(r))}</span> · {esc(r["clip_id"])} '
                       f"({len(motion.qpos())} frames at {motion.fps:g} fps)</h3>{grid(cells)}")
     body = "".join(strips) + "".join(note(f"Not drawn: {p}") for p in problems)
     return Section(title, body)

@@ -79,7 +79,7 @@ def metrics_section(evals: list[EvalFolder]) -> Section:
     metrics."""
     evals = _order(evals)
     names = sorted({d["dataset"] for e in evals for d in e.datasets}, key=lambda n: (n != MACRO, n))
-    if len(names) == 2:  # one dataset: its macro-average is itself
+    if len(names) == 2 and MACRO in names:  # one dataset: its macro-average is itself
         names.remove(MACRO)
     headers = ["policy", "clips", *(label for _, label in HEADLINE)]
     body = note("Lower is better, but for success rate. Macro: the unweighted mean over datasets (the report's "
