@@ -60,6 +60,7 @@ COMMAND_MODULES = [
     ".train_cmd",
     ".eval_cmd",
     ".report_cmd",
+    ".view_cmd",
 ]
 
 for _name in COMMAND_MODULES:
