@@ -7,6 +7,7 @@ counts are whole numbers, and a set of equal values (all zero, say) still gets a
 
 from __future__ import annotations
 
+import io
 import math
 import os
 from collections.abc import Sequence
@@ -27,6 +28,17 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+LABEL_MAX = 32  # characters of a clip's name on an axis; a longer one keeps its start and end
+
+
+def short_label(name: str, width: int = LABEL_MAX) -> str:
+    """`name` cut in the middle to `width` characters, so that a long clip name cannot push a plot off its figure."""
+    if len(name) <= width:
+        return name
+    head = (width - 1) // 2
+    return f"{name[:head]}…{name[len(name) - (width - 1 - head):]}"
 
 
 def _span(lo: float, hi: float, marks: Sequence[float] = ()) -> tuple[float, float]:
@@ -53,14 +65,31 @@ def _bins(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return edges
 
 
-def save_png(fig, path: str | os.PathLike) -> Path:
-    """Write `fig` as a PNG, atomically, and release it."""
-    path = Path(path)
+def png_bytes(fig) -> bytes:
+    """`fig` as PNG bytes; the figure is released."""
+    buf = io.BytesIO()
     try:
-        with atomic_write(path) as tmp:
-            fig.savefig(tmp, dpi=90, format="png")
+        fig.savefig(buf, dpi=90, format="png")
     finally:
         _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def image_png(image: np.ndarray) -> bytes:
+    """An RGB image (H, W, 3) uint8 as PNG bytes."""
+    from matplotlib.image import imsave
+
+    buf = io.BytesIO()
+    imsave(buf, image, format="png")
+    return buf.getvalue()
+
+
+def save_png(fig, path: str | os.PathLike) -> Path:
+    """Write `fig` as a PNG, atomically, and release it."""
+    data = png_bytes(fig)
+    path = Path(path)
+    with atomic_write(path) as tmp:
+        tmp.write_bytes(data)
     return path
 
 
@@ -79,7 +108,7 @@ def histogram(values: Sequence[float], names: Sequence[str], title: str, unit: s
     if strip:
         order = np.argsort(x, kind="stable")
         ax.scatter(x[order], np.arange(len(x)), color="#4c72b0", zorder=3)
-        ax.set_yticks(np.arange(len(x)), [pairs[i][1] for i in order], fontsize=7)
+        ax.set_yticks(np.arange(len(x)), [short_label(pairs[i][1]) for i in order], fontsize=7)
         ax.set_ylim(-0.7, len(x) - 0.3)
         ax.grid(axis="x", alpha=0.3)
     else:
