@@ -77,14 +77,11 @@ class AdaptiveSampler:
         offset = (bins - self.first_bin[clip]) * self.bin_frames
         width = np.minimum(self.bin_frames, self.span[clip] - offset)
         start = offset + (rng.random(len(bins)) * width).astype(np.int64)
-        clip_index = np.empty(num, dtype=np.int64)
-        starts = np.empty(num, dtype=np.int64)
-        clip_index[adaptive], starts[adaptive] = clip, start
+        chosen = self.source.windows(clip, start, length)
         rest = ~adaptive
-        if rest.any():
-            uniform = self.source.sample_windows(int(rest.sum()), length, rng)
-            clip_index[rest], starts[rest] = uniform["clip_index"], uniform["start"]
-        return self.source.windows(clip_index, starts, length)
+        if not rest.any():
+            return chosen
+        return _interleave(adaptive, chosen, self.source.sample_windows(int(rest.sum()), length, rng))
 
     def windows(self, clip_index: np.ndarray, start: np.ndarray, length: int) -> dict:
         return self.source.windows(clip_index, start, length)
@@ -96,3 +93,17 @@ class AdaptiveSampler:
         if state["failures"].shape != self.failures.shape:
             raise ValueError(f"sampler state has {state['failures'].shape[0]} bins, this source {self.num_bins}")
         self.failures[...] = state["failures"]
+
+
+def _interleave(first: np.ndarray, a: dict, b: dict) -> dict:
+    """One batch of windows from two: row i is the next of `a` where `first[i]`, else the next of `b`.
+    Per-window arrays are (n, ...); anything else (the frame rate) is shared and taken from `a`."""
+    out = {}
+    for k, va in a.items():
+        if isinstance(va, np.ndarray) and va.ndim and va.shape[0] == first.sum():
+            rows = np.empty((len(first), *va.shape[1:]), dtype=va.dtype)
+            rows[first], rows[~first] = va, b[k]
+            out[k] = rows
+        else:
+            out[k] = va
+    return out
