@@ -240,10 +240,16 @@ class TrainingDiverged(HoloError):
     """A loss became NaN/Inf; the last good checkpoint is left as it was."""
 
 
-def open_source(db: str | os.PathLike):
+# Memory for whole reference clips with their body states (~1.6 kB per frame: 9 h of 50 fps motion): an
+# episode reset then cuts its window instead of running FK over 511 frames (25 ms here, more than the
+# step of 64 environments).
+REFERENCE_CACHE_BYTES = 2 << 30
+
+
+def open_source(db: str | os.PathLike, frame_cache_bytes: int = REFERENCE_CACHE_BYTES):
     from holodata.pack.motiondb import MotionDB
 
-    return MotionDB(db)
+    return MotionDB(db, frame_cache_bytes=frame_cache_bytes)
 
 
 class Trainer:

@@ -126,6 +126,23 @@ def test_sampled_windows_match_the_clips_and_full_clip_fk(real_db):
         np.testing.assert_allclose(p, starts / starts.sum())
 
 
+def test_the_frame_cache_returns_the_same_windows_and_stays_within_its_bytes(real_db):
+    rng = np.random.default_rng(3)
+    with MotionDB(real_db) as plain, MotionDB(real_db, frame_cache_bytes=1) as cached:
+        clips = rng.integers(0, plain.num_clips, 12)
+        starts = np.array([rng.integers(0, plain.clips[c].length - 200) for c in clips])
+        # Both clip ends too, where time differences are one-sided.
+        clips = np.concatenate([clips, [0, 0]])
+        starts = np.concatenate([starts, [0, plain.clips[0].length - 200]])
+        a, b = plain.windows(clips, starts, 200), cached.windows(clips, starts, 200)
+        assert set(a) == set(b)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+            assert np.asarray(a[k]).dtype == np.asarray(b[k]).dtype, k
+        # One byte holds no clip beyond the one being read: the least recently used are dropped.
+        assert len(cached._frames) == 1
+
+
 def test_stored_bodies_are_returned_as_stored(real_npz, tmp_path):
     db_dir = tmp_path / "bodies"
     pack(real_npz[:1], db_dir, with_bodies=True, validate=False)

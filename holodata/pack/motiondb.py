@@ -155,12 +155,14 @@ class MotionDB:
     `cache_bytes` bounds HDF5's raw chunk cache of each open shard; at most `max_open_shards` shards are
     open at once per process (least recently used closed first). Body angular velocities follow convention
     `ang_vel` (default HoloMotion's forward difference): computed so by FK, and read when stored so (the
-    clip's metadata says), else derived again from the stored body quaternions.
+    clip's metadata says), else derived again from the stored body quaternions. `frame_cache_bytes` > 0 keeps
+    up to that many bytes of whole clips (body states included) in memory, so that a trainer drawing many
+    windows from a corpus that fits pays FK once per clip instead of once per window.
     """
 
     def __init__(self, path: str | os.PathLike, spec: RobotSpec | None = None,
                  cache_bytes: int = DEFAULT_CACHE_BYTES, max_open_shards: int = DEFAULT_MAX_OPEN_SHARDS,
-                 ang_vel: str = DEFAULT_ANG_VEL):
+                 ang_vel: str = DEFAULT_ANG_VEL, frame_cache_bytes: int = 0):
         self.ang_vel = checked_ang_vel(ang_vel)
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
@@ -181,6 +183,9 @@ class MotionDB:
         self._spec = spec
         self._kin: Kinematics | None = None
         self._cache_bytes = int(cache_bytes)
+        # clip → its whole-clip window arrays (body states included), least recently used first.
+        self._frames: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+        self._frame_cache_bytes = int(frame_cache_bytes)
         self._max_open = max(1, int(max_open_shards))
         # shard → (open file, its datasets by name); looking a dataset up by name costs more than a read
         self._handles: OrderedDict[int, tuple[h5py.File, dict[str, h5py.Dataset]]] = OrderedDict()
@@ -343,7 +348,9 @@ class MotionDB:
     def windows(self, clip_index: np.ndarray, start: np.ndarray, length: int, bodies: bool = True) -> dict:
         """Windows chosen by the caller: clip `clip_index[i]`, frames `start[i]` … `start[i] + length − 1`.
 
-        Same output as `sample_windows`."""
+        Same output as `sample_windows`. With `frame_cache_bytes`, windows with bodies are cut from whole
+        clips computed once and kept in memory (the same values: body states are per frame, time differences
+        use the same neighbours)."""
         clip_index = np.asarray(clip_index, dtype=np.int64)
         start = np.asarray(start, dtype=np.int64)
         if clip_index.shape != start.shape or clip_index.ndim != 1:
@@ -353,6 +360,42 @@ class MotionDB:
         fps = {self.clips[i].fps for i in np.unique(clip_index)}
         if len(fps) > 1:
             raise HoloError(self.path, f"windows mix frame rates {sorted(fps)}; pack clips at one fps")
+        if bodies and self._frame_cache_bytes > 0:
+            return self._cached_windows(clip_index, start, length, float(fps.pop()))
+        return self._read_windows(clip_index, start, length, bodies, fps)
+
+    def _cached_windows(self, clip_index: np.ndarray, start: np.ndarray, length: int, fps: float) -> dict:
+        """`windows` gathered from whole clips in the frame cache."""
+        out: dict = {}
+        for c in np.unique(clip_index):
+            rows = np.flatnonzero(clip_index == c)
+            frames = self._clip_frames(int(c))
+            cut = start[rows, None] + np.arange(length)[None, :]
+            for k, a in frames.items():
+                if k not in out:
+                    out[k] = np.empty((len(clip_index), length, *a.shape[1:]), a.dtype)
+                out[k][rows] = a[cut]
+        out.update(clip_index=clip_index, start=start, fps=fps)
+        return out
+
+    def _clip_frames(self, clip: int) -> dict[str, np.ndarray]:
+        """Clip `clip`'s arrays (T, ...) as `windows` returns them, from the frame cache or computed into it;
+        beyond `frame_cache_bytes` the least recently used clips are dropped."""
+        if clip in self._frames:
+            self._frames.move_to_end(clip)
+            return self._frames[clip]
+        w = self._read_windows(np.array([clip]), np.array([0]), int(self._lengths[clip]), True,
+                               {self.clips[clip].fps})
+        frames = {k: v[0] for k, v in w.items() if isinstance(v, np.ndarray) and v.ndim > 1}
+        self._frames[clip] = frames
+        size = lambda f: sum(a.nbytes for a in f.values())  # noqa: E731
+        while len(self._frames) > 1 and sum(size(f) for f in self._frames.values()) > self._frame_cache_bytes:
+            self._frames.popitem(last=False)
+        return frames
+
+    def _read_windows(self, clip_index: np.ndarray, start: np.ndarray, length: int, bodies: bool,
+                      fps: set) -> dict:
+        """`windows` read from the shards (body states by FK where the database does not store them)."""
         n = len(clip_index)
         out = {
             "dof_pos": np.empty((n, length, self._dim("ref_dof_pos")[0]), np.float32),
