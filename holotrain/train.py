@@ -42,7 +42,14 @@ from holodata.core.files import atomic_write, write_text_atomic
 from holotrain import ppo
 from holotrain.config import NUM_BODIES, PolicyConfig
 from holotrain.env import EnvConfig, RewardConfig, TrackingEnv
-from holotrain.env.config import ObservationConfig, RandomizationConfig, SamplingConfig, TerminationConfig
+from holotrain.env.config import (
+    CurriculumConfig,
+    ObservationConfig,
+    RandomizationConfig,
+    SamplingConfig,
+    TerminationConfig,
+)
+from holotrain.env.curriculum import next_level
 from holotrain.env.observations import ObsLayout
 from holotrain.env.tracking_env import AuxTargets, Observation
 from holotrain.policy import Policy
@@ -62,28 +69,25 @@ def compact_env() -> EnvConfig:
 
     Each difference from the report's environment was measured on the walking clip (README, "Training"):
     residual actions around the reference (a = 0 is PD replay, so the policy learns corrections, not the
-    whole pose); the anchor pose difference in the actor's observation (it is terminated for drifting from
-    the reference, and judged on world-frame body positions, so it must see where the reference is); a
-    smaller alive bonus, action-rate and joint-limit weights (the report's penalties outweigh its tracking
-    terms for an untrained policy: the joint-limit count alone cost 1.9 per step against 3.9 of tracking;
-    a bonus of 20 made returns mostly survival); no pelvis-drift termination (the report's
-    other terms catch falls); failure-adaptive start frames; and a nominal-leaning randomisation (no terrain,
-    pushes or action delay, a fifth of the initial-state perturbations; masses, friction and gains as the
-    report), since 64 environments for an hour cannot learn what 8,192 explore their way out of.
+    whole pose); the anchor pose difference in the actor's observation and a reward on the anchor's world
+    position (the policy is judged on world-frame body positions, and every report term is root-relative, so
+    nothing else tells it it has left the reference's path); a smaller alive bonus, action-rate and
+    joint-limit weights (the report's penalties outweigh its tracking terms for an untrained policy: the
+    joint-limit count alone cost 1.9 per step against 3.9 of tracking; a bonus of 20 made returns mostly
+    survival); no pelvis-drift termination (the report's other terms catch falls); failure-adaptive start
+    frames; no terrain (64 environments for an hour cannot learn what 8,192 explore their way out of); and
+    the per-episode randomisation (initial-state perturbations, pushes, action delay) on a curriculum that
+    starts nominal and ramps to the report's ranges as episodes stop failing. Masses, friction and gains are
+    randomised as the report says.
     """
-    r = RandomizationConfig()
     return EnvConfig(
         num_envs=64,
         action_offset="reference",
         obs=ObservationConfig(anchor_in_actor=True),
-        rewards=RewardConfig(alive=1.0, action_rate=-0.05, joint_limit=-1.0),
+        rewards=RewardConfig(alive=1.0, action_rate=-0.05, joint_limit=-1.0, anchor_pos=1.0),
         terminations=TerminationConfig(pelvis_drift=math.inf),
-        randomization=dataclasses.replace(
-            r, action_delay=(0, 0), terrain_height=(0.0, 0.0), push_lin_vel=(0.0, 0.0, 0.0),
-            push_ang_vel=(0.0, 0.0, 0.0), init_root_xy=0.2 * r.init_root_xy, init_root_z=0.2 * r.init_root_z,
-            init_roll_pitch=0.2 * r.init_roll_pitch, init_yaw=0.2 * r.init_yaw,
-            init_lin_vel_xy=0.2 * r.init_lin_vel_xy, init_lin_vel_z=0.2 * r.init_lin_vel_z,
-            init_joint_pos=0.2 * r.init_joint_pos),
+        randomization=RandomizationConfig(terrain_height=(0.0, 0.0)),
+        curriculum=CurriculumConfig(enabled=True),
         sampling=SamplingConfig(adaptive=True),
     )
 
@@ -203,6 +207,15 @@ def broadcast_module(module: torch.nn.Module) -> None:
     if dist.is_initialized():
         for t in list(module.parameters()) + list(module.buffers()):
             dist.broadcast(t.data, 0)
+
+
+def summed_over_ranks(*counts: int) -> list[int]:
+    """Each count summed over the ranks of a data-parallel run (itself in a single process)."""
+    if not dist.is_initialized():
+        return list(counts)
+    t = torch.tensor(counts, dtype=torch.float64)
+    dist.all_reduce(t)
+    return [int(x) for x in t.tolist()]
 
 
 def average_normalizers(policy: Policy) -> None:
@@ -410,6 +423,10 @@ class Trainer:
                 self.total_steps += steps
                 self.episodes["length"].extend(stats.lengths.tolist())
                 self.episodes["return"].extend(stats.returns.tolist())
+                # Every rank moves its level by the same summed counts, so all stay at one level.
+                ended, failed = summed_over_ranks(len(stats.lengths), stats.failures)
+                self.env.set_curriculum_level(next_level(cfg.env.curriculum, self.env.curriculum_level, ended,
+                                                         failed))
                 metrics = self._metrics(rollout, stats, losses, explained, t1 - t0, t2 - t1, steps)
                 self.save()
                 if cfg.eval_every > 0 and self.iteration % cfg.eval_every == 0 and cfg.db and self.rank == 0:
@@ -452,6 +469,7 @@ class Trainer:
             "episode_length": mean["length"],
             "episode_return": mean["return"],
             "failures": stats.failures,
+            "curriculum_level": self.env.curriculum_level,
             "rollout_s": rollout_s,
             "update_s": update_s,
             "steps_per_s": steps / (rollout_s + update_s),
@@ -466,6 +484,7 @@ class Trainer:
         for k, v in m.items():
             if k != "iteration" and isinstance(v, (int, float)) and math.isfinite(v):
                 group = ("reward" if k.startswith("term_") or "reward" in k else "episode" if k.startswith("episode")
+                         or k == "curriculum_level"
                          else "loss" if k.startswith("loss_") else "eval" if k.startswith("eval_") else "perf")
                 writer.add_scalar(f"{group}/{k}", v, it)
         with open(self.run_dir / METRICS_FILE, "a", encoding="utf-8") as f:

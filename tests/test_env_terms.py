@@ -127,7 +127,7 @@ def _bodies(nb=30, nj=29):
     allowed = np.zeros(nb, dtype=bool)
     allowed[[6, 12]] = True
     return R.RewardBodies(key=np.arange(14), five_point=np.array([15, 6, 12, 22, 29]), torso=15,
-                          allowed_contacts=allowed, dof_lower=-np.ones(nj), dof_upper=np.ones(nj))
+                          anchor=15, allowed_contacts=allowed, dof_lower=-np.ones(nj), dof_upper=np.ones(nj))
 
 
 def test_perfect_tracking_earns_every_tracking_weight():
@@ -136,7 +136,7 @@ def test_perfect_tracking_earns_every_tracking_weight():
     a = np.full((1, 29), 0.3)
     total, terms = R.compute_rewards(cfg, _bodies(), state, ref, a, a)
     for name in ("alive", "key_body_pos", "key_body_rot", "key_body_lin_vel", "key_body_ang_vel",
-                 "root_lin_vel_ratio", "root_ang_vel_ratio", "five_point"):
+                 "root_lin_vel_ratio", "root_ang_vel_ratio", "five_point", "anchor_pos"):
         np.testing.assert_allclose(terms[name], 1.0, err_msg=name)
     for name in ("action_rate", "joint_acc", "joint_limit", "undesired_contacts"):
         np.testing.assert_allclose(terms[name], 0.0, err_msg=name)
@@ -159,6 +159,11 @@ def test_weights_apply_to_penalties():
     _, terms = R.compute_rewards(cfg, _bodies(), shifted, ref, a, a)
     np.testing.assert_allclose(terms["key_body_pos"], 1.0)
     np.testing.assert_allclose(terms["five_point"], 1.0)
+    # Only the world-frame anchor term sees it: exp(−‖(1, 2, 0)‖² / 0.3²).
+    np.testing.assert_allclose(terms["anchor_pos"], np.exp(-5.0 / 0.09))
+    _, near = R.compute_rewards(RewardConfig(), _bodies(), RobotState(
+        **{**state.__dict__, "body_pos_w": state.body_pos_w + [0.3, 0.0, 0.0]}), ref, a, a)
+    np.testing.assert_allclose(near["anchor_pos"], np.exp(-1.0))
 
 
 def test_gravity_termination_threshold():

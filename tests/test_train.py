@@ -40,7 +40,10 @@ def test_config_toml_round_trip_and_partial_files(tmp_path):
     assert paper.env == EnvConfig(num_envs=48, collision="full") and paper.ppo == train.ppo.PPOConfig()
     assert paper.env.action_offset == "default" and not paper.env.sampling.adaptive
     assert cfg.env.rewards == dataclasses.replace(EnvConfig().rewards, alive=1.0, action_rate=-0.05,
-                                                   joint_limit=-1.0)
+                                                   joint_limit=-1.0, anchor_pos=1.0)
+    assert paper.env.rewards.anchor_pos == 0.0 and not paper.env.curriculum.enabled
+    assert cfg.env.curriculum.enabled and cfg.env.curriculum.start == 0.0
+    assert cfg.env.randomization == dataclasses.replace(EnvConfig().randomization, terrain_height=(0.0, 0.0))
     assert cfg.env.action_offset == "reference" and cfg.env.obs.anchor_in_actor and cfg.env.sampling.adaptive
     assert cfg.ppo.kl_every == "epoch" and train.TrainConfig().policy.n_experts == 0 and paper.policy.n_experts == 1024
     # The policy's input widths follow the environment's layout, with or without the actor's anchor term.

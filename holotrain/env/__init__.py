@@ -3,6 +3,7 @@ terminations and domain randomisation. `TrackingEnv` is the entry point; `EnvCon
 evaluation setting."""
 
 from holotrain.env.config import (
+    CurriculumConfig,
     EnvConfig,
     ObservationConfig,
     RandomizationConfig,
@@ -14,7 +15,7 @@ from holotrain.env.reference import MotionListSource, ReferenceSource, WeightedS
 from holotrain.env.tracking_env import AuxTargets, Observation, StepOutput, TrackingEnv
 
 __all__ = [
-    "AuxTargets", "EnvConfig", "MotionListSource", "ObsLayout", "Observation", "ObservationConfig",
+    "AuxTargets", "CurriculumConfig", "EnvConfig", "MotionListSource", "ObsLayout", "Observation", "ObservationConfig",
     "RandomizationConfig", "ReferenceSource", "RewardConfig", "StepOutput", "TerminationConfig", "TrackingEnv",
     "WeightedSource",
 ]

@@ -47,7 +47,8 @@ class RewardConfig:
 
     The report's formula is applied as written: no multiplication by the control period (IsaacLab and mjlab
     scale weights by dt; the ratios between terms, which is what PPO sees after normalisation, are the same).
-    Absolute root position/orientation terms are disabled in the report's main configuration, so absent here.
+    Absolute root position/orientation terms are disabled in the report's main configuration, so `anchor_pos`
+    (the anchor body's world position, BeyondMimic's anchor term and σ) weighs 0 here.
     """
 
     alive: float = 0.1
@@ -58,6 +59,7 @@ class RewardConfig:
     root_lin_vel_ratio: float = 1.0
     root_ang_vel_ratio: float = 1.0
     five_point: float = 2.0
+    anchor_pos: float = 0.0
     action_rate: float = -0.2
     joint_acc: float = -1e-6
     joint_limit: float = -10.0
@@ -73,6 +75,7 @@ class RewardConfig:
     # B5's torso point is lifted along the torso's own z axis, so it moves with torso pitch and roll
     # (the torso origin alone sits near the waist joint and hardly moves relative to the pelvis).
     five_point_torso_offset: float = 0.3  # m
+    anchor_pos_sigma: float = 0.3  # m
     # Joint limits as a fraction of the MJCF range about its centre (1.0 = the report's q_min, q_max;
     # mjlab penalises at 0.9).
     joint_limit_factor: float = 1.0
@@ -87,7 +90,7 @@ ACTION_OFFSETS = ("default", "reference")
 
 REWARD_TERMS = (
     "alive", "key_body_pos", "key_body_rot", "key_body_lin_vel", "key_body_ang_vel",
-    "root_lin_vel_ratio", "root_ang_vel_ratio", "five_point",
+    "root_lin_vel_ratio", "root_ang_vel_ratio", "five_point", "anchor_pos",
     "action_rate", "joint_acc", "joint_limit", "undesired_contacts",
 )
 
@@ -141,6 +144,18 @@ class RandomizationConfig:
 
 
 @dataclass(frozen=True)
+class CurriculumConfig:
+    """The randomisation curriculum (`holotrain.env.curriculum`); `enabled=False`: the ranges as configured
+    all along (level 1)."""
+
+    enabled: bool = False
+    start: float = 0.0  # the first iterations' level
+    step: float = 0.05
+    raise_at: float = 0.5  # share of ended episodes that did not fail
+    lower_at: float = 0.2
+
+
+@dataclass(frozen=True)
 class SamplingConfig:
     """Where training episodes start. `adaptive=False`: windows as the source samples them (uniform over
     frames, or its own weights). `adaptive=True`: failure-adaptive, as BeyondMimic does over a clip's time.
@@ -182,6 +197,7 @@ class EnvConfig:
     rewards: RewardConfig = field(default_factory=RewardConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
 
     def __post_init__(self):

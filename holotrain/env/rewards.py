@@ -60,6 +60,12 @@ def root_vel_ratio(vel: np.ndarray, ref_vel: np.ndarray, eps: float, sigma: floa
     return np.exp(-velocity_ratio(vel, ref_vel, eps) ** 2 / sigma**2)
 
 
+def anchor_pos(pos_w: np.ndarray, ref_pos_w: np.ndarray, sigma: float) -> np.ndarray:
+    """exp(−‖p^p_anchor − p^g_anchor‖² / σ²) of the anchor body in the world frame (N, 3) m: the one term
+    that sees the robot leave the reference's path (every other position term is root-relative)."""
+    return np.exp(-np.sum((pos_w - ref_pos_w) ** 2, axis=-1) / sigma**2)
+
+
 def five_point_local(body_pos_w: np.ndarray, body_quat_w: np.ndarray, root: int, points: np.ndarray,
                      torso: int, torso_offset: float) -> np.ndarray:
     """The five points of B5 in the pelvis frame, (..., 5, 3) from bodies (..., B, ·); the torso's point is
@@ -105,6 +111,7 @@ class RewardBodies:
     key: np.ndarray  # B, the key bodies
     five_point: np.ndarray  # B5
     torso: int
+    anchor: int  # the anchor body of `anchor_pos`
     allowed_contacts: np.ndarray  # (B_all,) bool
     dof_lower: np.ndarray  # (29,) after RewardConfig.joint_limit_factor
     dof_upper: np.ndarray
@@ -137,6 +144,8 @@ def compute_rewards(cfg: RewardConfig, bodies: RewardBodies, state: RobotState, 
         "root_ang_vel_ratio": root_vel_ratio(root_vel[0, :, 1], root_vel[1, :, 1], cfg.ratio_eps,
                                              cfg.root_ratio_sigma),
         "five_point": five_point(local[0], local[1], cfg.five_point_sigma),
+        "anchor_pos": anchor_pos(state.body_pos_w[:, bodies.anchor], ref.body_pos_w[:, bodies.anchor],
+                                 cfg.anchor_pos_sigma),
         "action_rate": action_rate(action, prev_action),
         "joint_acc": joint_acc(state.dof_acc),
         "joint_limit": joint_limit(state.dof_pos, bodies.dof_lower, bodies.dof_upper),

@@ -27,6 +27,7 @@ from holodata.core.errors import HoloError
 from holodata.core.robot import FIVE_POINT_BODIES, PELVIS, TERMINATION_BODIES, TORSO, RobotSpec, build_sim_model, g1
 from holotrain.env import randomization as dr
 from holotrain.env.config import EnvConfig
+from holotrain.env.curriculum import at_level
 from holotrain.env.frames import to_local
 from holotrain.env.observations import ObsLayout, anchor_obs, privileged_obs, proprio_obs, reference_obs
 from holotrain.env.reference import ReferenceFrame, ReferenceSource, ReferenceWindows
@@ -141,9 +142,12 @@ class TrackingEnv:
         allowed[self._feet] = True
         self._reward_bodies = RewardBodies(
             key=self._key, five_point=spec.body_indices(FIVE_POINT_BODIES), torso=spec.body_index(TORSO),
-            allowed_contacts=allowed, dof_lower=mid - f * half, dof_upper=mid + f * half)
+            anchor=self._anchor, allowed_contacts=allowed, dof_lower=mid - f * half, dof_upper=mid + f * half)
         self._offsets = np.arange(cfg.obs.horizon + 1)
 
+        # Per-episode ranges at the curriculum's level (the configured ones without a curriculum).
+        self.curriculum_level = cfg.curriculum.start if cfg.curriculum.enabled else 1.0
+        self._episode_rand = at_level(rcfg, self.curriculum_level)
         max_delay = rcfg.action_delay[1] if rcfg.enabled else 0
         self.actions = np.zeros((n, max_delay + 1, nj))  # actions[:, d] = a_{t−d}
         self.prev_action = np.zeros((n, nj))
@@ -178,6 +182,11 @@ class TrackingEnv:
 
     def close(self) -> None:
         self.sim.close()
+
+    def set_curriculum_level(self, level: float) -> None:
+        """Scale the per-episode randomisation by `level` ∈ [0, 1] from the next reset or push on."""
+        self.curriculum_level = float(level)
+        self._episode_rand = at_level(self.cfg.randomization, self.curriculum_level)
 
     def _sample(self, num: int) -> ReferenceWindows:
         source = self.sampler if self.sampler is not None else self.source
@@ -214,7 +223,7 @@ class TrackingEnv:
 
     def _reset_envs(self, ids: np.ndarray) -> None:
         """Put environments `ids` at the first frame of their current window, perturbed as configured."""
-        w, rcfg = self.windows, self.cfg.randomization
+        w, rcfg = self.windows, self._episode_rand
         k = len(ids)
         quat = w.root_quat_w[ids, 0]
         qpos = np.concatenate([w.root_pos_w[ids, 0], quat, w.dof_pos[ids, 0]], axis=-1)
@@ -257,7 +266,8 @@ class TrackingEnv:
         sampler = {} if self.sampler is None else {"sampler": self.sampler.state_dict()}
         return {"sim": self.sim.state_dict(), "rng": self.rng.bit_generator.state, **sampler,
                 "clip_index": w.clip_index.copy(), "start": w.start.copy(), "window_length": w.dof_pos.shape[1],
-                "window_sums": _window_sums(w), **{k: getattr(self, k).copy() for k in self._EPISODE_ARRAYS}}
+                "window_sums": _window_sums(w), "curriculum_level": self.curriculum_level,
+                **{k: getattr(self, k).copy() for k in self._EPISODE_ARRAYS}}
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from `state_dict()` of an environment built with the same source, config and seed: the
@@ -281,6 +291,7 @@ class TrackingEnv:
         if self._rough:
             self._draw_terrains(np.arange(self.num_envs))
         self.rng.bit_generator.state = state["rng"]
+        self.set_curriculum_level(float(state.get("curriculum_level", self.curriculum_level)))
         if self.sampler is not None:
             self.sampler.load_state_dict(state["sampler"])
 
@@ -328,9 +339,9 @@ class TrackingEnv:
         self.push_in -= 1
         pushed = np.flatnonzero(self.push_in <= 0)
         if pushed.size:
-            lin, ang = dr.sample_push(self.cfg.randomization, pushed.size, self.rng)
+            lin, ang = dr.sample_push(self._episode_rand, pushed.size, self.rng)
             self.sim.add_root_velocity(pushed, lin, ang)
-            self.push_in[pushed] = dr.sample_push_steps(self.cfg.randomization, pushed.size,
+            self.push_in[pushed] = dr.sample_push_steps(self._episode_rand, pushed.size,
                                                         self.cfg.control_dt, self.rng)
 
         self.sim.step(target)
