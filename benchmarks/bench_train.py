@@ -8,9 +8,10 @@ simulated: each control step starts every simulation from the state the environm
 (recorded in a first run, resets and pushes included) and holds the same joint targets. The methods: one
 `mj_step` call per physics step, one `nstep=4` call per control step, a thread pool of `--threads` over
 environment chunks (`nstep=4`), and `mujoco.rollout` with one model per environment. The environment number
-is `TrackingEnv` in the compact preset's training setting (`holotrain.train.compact_env`: full
-randomisation, rough terrain, pushes, delays, noise) and in the deployment setting, both driven by PD replay
-of the walking clip (auto-resets included).
+is `TrackingEnv` in the compact preset's training setting (`holotrain.train.compact_env`: its randomisation
+at the curriculum's first level, observation noise, windows read from the clip packed into a database and
+opened as `holo train` opens it) and in the deployment setting, both driven by PD replay of the walking clip
+(a = 0 under residual actions; auto-resets included).
 All figures are control steps/s of the N environments together (1 control step = 4 physics steps);
 `mj_step_equiv_per_s` is the best bare method, so `env_steps_per_s / mj_step_equiv_per_s` is the share of raw
 simulation speed the environment keeps. Methods are timed in turns, best of `--repeats`.
@@ -32,6 +33,7 @@ import argparse
 import copy
 import json
 import sys
+import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -141,24 +143,39 @@ def bare_runners(env_models: list[mujoco.MjModel], physics: dict[str, np.ndarray
     }
 
 
-def reference_source() -> MotionListSource:
+def reference_motion() -> RobotMotion:
     """The walking clip when ../shared is there, else 20 s of standing in the default pose."""
     if WALK.is_file():
         from holodata.ingest.convert import convert_file
 
-        return MotionListSource([convert_file(WALK)])
+        return convert_file(WALK)
     spec = g1()
     T = 1000
     pos = np.tile([0.0, 0.0, spec.default_root_height], (T, 1))
     quat = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))
-    return MotionListSource([RobotMotion(50.0, pos, quat, np.tile(spec.default_dof_pos, (T, 1)))])
+    return RobotMotion(50.0, pos, quat, np.tile(spec.default_dof_pos, (T, 1)))
+
+
+def training_source(motion: RobotMotion, folder: Path):
+    """`motion` packed into a database in `folder` and opened as `holo train` opens its database."""
+    from holodata.formats.holonpz import write_holomotion_npz
+    from holodata.pack.writer import pack
+    from holotrain.train import open_source
+
+    npz = write_holomotion_npz(folder / "clip.npz", motion, g1())
+    pack([npz], folder / "db")
+    return open_source(folder / "db")
 
 
 def env_runner(env: TrackingEnv):
     """(prepare, control_step) of `TrackingEnv` under PD replay of the reference (auto-resets included)."""
     rows = np.arange(env.num_envs)
+    residual = env.cfg.action_offset == "reference"  # a = 0 commands the reference's next frame
 
     def step():
+        if residual:
+            env.step(np.zeros((env.num_envs, env.num_actions)))
+            return
         w = env.windows
         f = np.minimum(env.step_count + 1, w.valid_length - 1)
         env.step((w.dof_pos[rows, f] - env.default_dof_pos) / env.action_scale)
@@ -273,10 +290,14 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
 
-    source = reference_source()
+    motion = reference_motion()
     n = args.envs
-    train = TrackingEnv(source, compact_env().replace(num_envs=n, num_threads=args.threads), seed=0)
-    deploy = TrackingEnv(source, EnvConfig.deployment(num_envs=n, num_threads=args.threads), seed=0)
+    tmp = tempfile.TemporaryDirectory(prefix="bench_train_")
+    # The training environment reads its windows from a packed database, as `holo train` does.
+    train = TrackingEnv(training_source(motion, Path(tmp.name)),
+                        compact_env().replace(num_envs=n, num_threads=args.threads), seed=0)
+    deploy = TrackingEnv(MotionListSource([motion]), EnvConfig.deployment(num_envs=n, num_threads=args.threads),
+                         seed=0)
     physics = record_physics(train, args.steps)
     with ThreadPoolExecutor(args.threads) as pool, rollout.Rollout(nthread=args.threads) as roll:
         runners = bare_runners(train.sim.models, physics, args.threads, pool, roll)
@@ -287,6 +308,7 @@ def main(argv=None) -> int:
     forward = policy_forward_ms(train, args.steps)
     train.close()
     deploy.close()
+    tmp.cleanup()
     bare = {k: v for k, v in rates.items() if k.startswith("bare_")}
     equiv = max(bare.values())
     res = {"env_steps_per_s": rates["env_train"], "env_deploy_steps_per_s": rates["env_deploy"],

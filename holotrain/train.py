@@ -111,6 +111,8 @@ class TrainConfig:
     # Intra-op threads of each process. One: the environments' own threads share the cores, and OpenMP
     # workers that spin on a busy core made a compact update 10x slower here than a single thread.
     torch_threads: int = 1
+    # Intra-op threads of the PPO update, when the environments' threads are idle (0: as torch_threads).
+    update_threads: int = 0
     ppo: ppo.PPOConfig = field(default_factory=ppo.PPOConfig.compact)
     policy: PolicyConfig = field(default_factory=PolicyConfig.compact)
     env: EnvConfig = field(default_factory=compact_env)
@@ -149,6 +151,8 @@ class TrainConfig:
         for key in ("iterations", "save_every", "torch_threads"):
             if getattr(self, key) < 1:
                 problems.append(f"{key} must be at least 1, got {getattr(self, key)}")
+        if self.update_threads < 0:
+            problems.append(f"update_threads must be 0 (as torch_threads) or more, got {self.update_threads}")
         if self.device not in ("cpu", "cuda"):
             problems.append(f"device must be cpu or cuda, got {self.device!r}")
         if problems:
@@ -403,6 +407,7 @@ class Trainer:
                     rollout.rewards * cfg.ppo.reward_scale, rollout.values, rollout.next_values,
                     rollout.terminated, rollout.dones, cfg.ppo.gamma, cfg.ppo.lam)
                 explained = ppo.explained_variance(rollout.values, rollout.returns)
+                torch.set_num_threads(cfg.update_threads or cfg.torch_threads)
                 try:
                     self.lr_scale, losses = ppo.update(self.policy, self.optimizer, rollout, cfg.ppo,
                                                        self.lr_scale, self.generator)
@@ -411,6 +416,8 @@ class Trainer:
                         None, f"non-finite loss at iteration {self.iteration + 1} ({e}); stopped, the last "
                               f"good checkpoint is {self.run_dir / LAST_CHECKPOINT} "
                               f"(iteration {self.iteration})") from None
+                finally:
+                    torch.set_num_threads(cfg.torch_threads)
                 # The update used the normalisers the rollout was collected with; the new statistics
                 # apply from the next rollout on, so the first epoch's ratio is exactly 1. (The first
                 # rollout, unnormalised, sets them: reset states alone have zero variance in some terms,
