@@ -170,7 +170,7 @@ def training_source(motion: RobotMotion, folder: Path):
 def env_runner(env: TrackingEnv):
     """(prepare, control_step) of `TrackingEnv` under PD replay of the reference (auto-resets included)."""
     rows = np.arange(env.num_envs)
-    residual = env.cfg.action_offset == "reference"  # a = 0 commands the reference's next frame
+    residual = env.cfg.action_offset != "default"  # a = 0 commands the reference's next frame
 
     def step():
         if residual:

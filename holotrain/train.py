@@ -68,8 +68,8 @@ def compact_env() -> EnvConfig:
     """The compact preset's environments: what learns to track within an hour on two CPU cores.
 
     Each difference from the report's environment was measured on the walking clip (README, "Training"):
-    residual actions around the reference (a = 0 is PD replay, so the policy learns corrections, not the
-    whole pose); the anchor pose difference in the actor's observation and a reward on the anchor's world
+    residual actions around the reference plus its inverse-dynamics feedforward (a = 0 is PD replay that
+    does not sag under the robot's weight, so the policy learns corrections, not the whole pose); the anchor pose difference in the actor's observation and a reward on the anchor's world
     position (the policy is judged on world-frame body positions, and every report term is root-relative, so
     nothing else tells it it has left the reference's path); a smaller alive bonus, action-rate and
     joint-limit weights (the report's penalties outweigh its tracking terms for an untrained policy: the
@@ -82,7 +82,7 @@ def compact_env() -> EnvConfig:
     """
     return EnvConfig(
         num_envs=64,
-        action_offset="reference",
+        action_offset="feedforward",
         obs=ObservationConfig(anchor_in_actor=True),
         rewards=RewardConfig(alive=1.0, action_rate=-0.05, joint_limit=-1.0, anchor_pos=1.0),
         terminations=TerminationConfig(pelvis_drift=math.inf),

@@ -44,7 +44,7 @@ def test_config_toml_round_trip_and_partial_files(tmp_path):
     assert paper.env.rewards.anchor_pos == 0.0 and not paper.env.curriculum.enabled
     assert cfg.env.curriculum.enabled and cfg.env.curriculum.start == 0.0
     assert cfg.env.randomization == dataclasses.replace(EnvConfig().randomization, terrain_height=(0.0, 0.0))
-    assert cfg.env.action_offset == "reference" and cfg.env.obs.anchor_in_actor and cfg.env.sampling.adaptive
+    assert cfg.env.action_offset == "feedforward" and cfg.env.obs.anchor_in_actor and cfg.env.sampling.adaptive
     assert cfg.ppo.kl_every == "epoch" and train.TrainConfig().policy.n_experts == 0 and paper.policy.n_experts == 1024
     # The policy's input widths follow the environment's layout, with or without the actor's anchor term.
     assert cfg.policy.obs_dim == paper.policy.obs_dim + 9 and cfg.policy.ref_slice[0] == 93 + 9

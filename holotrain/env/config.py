@@ -86,7 +86,7 @@ class RewardConfig:
         return {name: getattr(self, name) for name in REWARD_TERMS}
 
 
-ACTION_OFFSETS = ("default", "reference")
+ACTION_OFFSETS = ("default", "reference", "feedforward")
 
 REWARD_TERMS = (
     "alive", "key_body_pos", "key_body_rot", "key_body_lin_vel", "key_body_ang_vel",
@@ -189,6 +189,8 @@ class EnvConfig:
     num_threads: int = 2  # worker threads stepping chunks of environments (1 = in the calling thread)
     # "default": q_tar = q0 + s ⊙ a (the report). "reference": q_tar = q̂_{t+1} + s ⊙ a, a residual on the
     # reference's next joint angles, so that a = 0 is PD replay and the policy learns only the corrections.
+    # "feedforward": q_tar = q̂_{t+1} + Δq_{t+1} + s ⊙ a, with Δq the PD-target shift that yields the
+    # reference's inverse-dynamics torques (holotrain.env.feedforward), so that a = 0 no longer sags.
     action_offset: str = "default"
     # holodata.robot's COLLISION_MODELS: "minimal" (robot against the ground only) trains faster with the same
     # tracking metrics; evaluation (`deployment()`) collides the full robot.

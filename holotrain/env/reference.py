@@ -145,6 +145,8 @@ class ReferenceWindows:
     valid_length: np.ndarray
     clip_index: np.ndarray
     start: np.ndarray
+    # (N, T, 29) rad: the inverse-dynamics joint-target offsets of `action_offset="feedforward"`, else None.
+    dof_ff: np.ndarray | None = None
 
     @classmethod
     def from_dict(cls, w: dict, num_bodies: int, num_dofs: int) -> ReferenceWindows:
@@ -163,8 +165,9 @@ class ReferenceWindows:
 
     def write(self, rows: np.ndarray, other: ReferenceWindows) -> None:
         """Replace the windows of environments `rows` by `other`'s (same window length)."""
-        for k in (*WINDOW_KEYS, "valid_length", "clip_index", "start"):
-            getattr(self, k)[rows] = getattr(other, k)
+        for k in (*WINDOW_KEYS, "valid_length", "clip_index", "start", "dof_ff"):
+            if getattr(self, k) is not None:
+                getattr(self, k)[rows] = getattr(other, k)
 
     def frames(self, rows: np.ndarray, step: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Frame indices (K, M) of windows `rows (K,)` for control steps `step (K,)` plus `offsets (M,)`,

@@ -2,7 +2,8 @@
 
 One control step (50 Hz): the policy's normalised action a_t (N, 29) becomes the joint targets
 q_tar = q0 + s ⊙ a_{t−d} (d the per-episode action delay; with `action_offset="reference"` the offset is the
-reference's next joint angles q̂_{t+1} instead of the default pose q0), held for `decimation` physics steps of the PD
+reference's next joint angles q̂_{t+1} instead of the default pose q0, with "feedforward" q̂_{t+1} plus the
+inverse-dynamics offset of `holotrain.env.feedforward`), held for `decimation` physics steps of the PD
 actuators τ = kp(q_tar − q) − kd q̇; then the reference advances one frame and rewards, failures and time-outs
 are evaluated against it. Environments that are done are reset inside `step` (auto-reset); the observation
 they return is the new episode's first, and the last one of the finished episode is in `final_obs`.
@@ -28,6 +29,7 @@ from holodata.core.robot import FIVE_POINT_BODIES, PELVIS, TERMINATION_BODIES, T
 from holotrain.env import randomization as dr
 from holotrain.env.config import EnvConfig
 from holotrain.env.curriculum import at_level
+from holotrain.env.feedforward import InverseDynamics
 from holotrain.env.frames import to_local
 from holotrain.env.observations import ObsLayout, anchor_obs, privileged_obs, proprio_obs, reference_obs
 from holotrain.env.reference import ReferenceFrame, ReferenceSource, ReferenceWindows
@@ -157,6 +159,9 @@ class TrackingEnv:
         self.episode_return = np.zeros(n)
         self.terrain_seed = np.zeros(n, dtype=np.int64)
         self.windows: ReferenceWindows | None = None
+        # Inverse-dynamics offsets per clip, computed on a clip's first window (feedforward actions only).
+        self._inverse = InverseDynamics(spec) if cfg.action_offset == "feedforward" else None
+        self._clip_offsets: dict[int, np.ndarray] = {}
         self.sampler: AdaptiveSampler | None = None
         if cfg.sampling.adaptive and not cfg.fixed_windows:
             self.sampler = AdaptiveSampler(source, source.clip_lengths, self.window_length,
@@ -197,7 +202,24 @@ class TrackingEnv:
         if abs(fps * self.cfg.control_dt - 1.0) > 1e-6:
             raise HoloError(None, f"reference windows are at {fps:g} fps but the policy runs at "
                                   f"{1.0 / self.cfg.control_dt:g} Hz")
-        return ReferenceWindows.from_dict(w, self.spec.num_bodies, self.spec.num_dofs)
+        windows = ReferenceWindows.from_dict(w, self.spec.num_bodies, self.spec.num_dofs)
+        if self._inverse is not None:
+            windows.dof_ff = self._feedforward(windows, fps)
+        return windows
+
+    def _feedforward(self, w: ReferenceWindows, fps: float) -> np.ndarray:
+        """(N, T, 29) inverse-dynamics offsets along windows `w`, held past each window's valid part."""
+        for c in np.unique(w.clip_index):
+            if int(c) not in self._clip_offsets:
+                whole = self.source.windows(np.array([c]), np.array([0]), int(self.source.clip_lengths[c]))
+                clip = {k: np.asarray(v)[0] for k, v in whole.items() if np.ndim(v) > 1}
+                self._clip_offsets[int(c)] = self._inverse.offsets(clip, fps)
+        length = w.dof_pos.shape[1]
+        frames = w.start[:, None] + np.minimum(np.arange(length)[None, :], (w.valid_length - 1)[:, None])
+        out = np.empty((len(w.start), length, self.num_actions))
+        for i, (c, f) in enumerate(zip(w.clip_index, frames, strict=True)):
+            out[i] = self._clip_offsets[int(c)][f]
+        return out
 
     def _timeout_step(self) -> np.ndarray:
         last = self.windows.valid_length - 1
@@ -236,7 +258,7 @@ class TrackingEnv:
             self.terrain_seed[ids] = self.rng.integers(0, 2**63 - 1, size=k)
             self._draw_terrains(ids)
         self.sim.set_state(ids, qpos, qvel)
-        if self.cfg.action_offset == "reference":
+        if self.cfg.action_offset != "default":
             held = 0.0  # a = 0 commands the reference itself
         else:
             held = (w.dof_pos[ids, 0] - self.default_dof_pos[ids]) / self.action_scale
@@ -330,8 +352,11 @@ class TrackingEnv:
         self.actions[:, 0] = action
         applied = self.actions[np.arange(n), self.delay]
         rows = np.arange(n)
-        if self.cfg.action_offset == "reference":
-            offset = self.windows.dof_pos[rows, np.minimum(self.step_count + 1, self.windows.valid_length - 1)]
+        if self.cfg.action_offset != "default":
+            nxt = np.minimum(self.step_count + 1, self.windows.valid_length - 1)
+            offset = self.windows.dof_pos[rows, nxt]
+            if self.windows.dof_ff is not None:
+                offset = offset + self.windows.dof_ff[rows, nxt]
         else:
             offset = self.default_dof_pos
         target = offset + self.action_scale * applied
