@@ -2,7 +2,8 @@
 
 One control step (50 Hz): the policy's normalised action a_t (N, 29) becomes the joint targets
 q_tar = q0 + s ⊙ a_{t−d} (d the per-episode action delay; with `action_offset="reference"` the offset is the
-reference's next joint angles q̂_{t+1} instead of the default pose q0), held for `decimation` physics steps of the PD
+reference's next joint angles q̂_{t+1} instead of the default pose q0, with "feedforward" q̂_{t+1} plus the
+inverse-dynamics offset of `holotrain.env.feedforward`), held for `decimation` physics steps of the PD
 actuators τ = kp(q_tar − q) − kd q̇; then the reference advances one frame and rewards, failures and time-outs
 are evaluated against it. Environments that are done are reset inside `step` (auto-reset); the observation
 they return is the new episode's first, and the last one of the finished episode is in `final_obs`.
@@ -27,6 +28,8 @@ from holodata.core.errors import HoloError
 from holodata.core.robot import FIVE_POINT_BODIES, PELVIS, TERMINATION_BODIES, TORSO, RobotSpec, build_sim_model, g1
 from holotrain.env import randomization as dr
 from holotrain.env.config import EnvConfig
+from holotrain.env.curriculum import at_level
+from holotrain.env.feedforward import InverseDynamics
 from holotrain.env.frames import to_local
 from holotrain.env.observations import ObsLayout, anchor_obs, privileged_obs, proprio_obs, reference_obs
 from holotrain.env.reference import ReferenceFrame, ReferenceSource, ReferenceWindows
@@ -141,9 +144,12 @@ class TrackingEnv:
         allowed[self._feet] = True
         self._reward_bodies = RewardBodies(
             key=self._key, five_point=spec.body_indices(FIVE_POINT_BODIES), torso=spec.body_index(TORSO),
-            allowed_contacts=allowed, dof_lower=mid - f * half, dof_upper=mid + f * half)
+            anchor=self._anchor, allowed_contacts=allowed, dof_lower=mid - f * half, dof_upper=mid + f * half)
         self._offsets = np.arange(cfg.obs.horizon + 1)
 
+        # Per-episode ranges at the curriculum's level (the configured ones without a curriculum).
+        self.curriculum_level = cfg.curriculum.start if cfg.curriculum.enabled else 1.0
+        self._episode_rand = at_level(rcfg, self.curriculum_level)
         max_delay = rcfg.action_delay[1] if rcfg.enabled else 0
         self.actions = np.zeros((n, max_delay + 1, nj))  # actions[:, d] = a_{t−d}
         self.prev_action = np.zeros((n, nj))
@@ -153,6 +159,9 @@ class TrackingEnv:
         self.episode_return = np.zeros(n)
         self.terrain_seed = np.zeros(n, dtype=np.int64)
         self.windows: ReferenceWindows | None = None
+        # Inverse-dynamics offsets per clip, computed on a clip's first window (feedforward actions only).
+        self._inverse = InverseDynamics(spec) if cfg.action_offset == "feedforward" else None
+        self._clip_offsets: dict[int, np.ndarray] = {}
         self.sampler: AdaptiveSampler | None = None
         if cfg.sampling.adaptive and not cfg.fixed_windows:
             self.sampler = AdaptiveSampler(source, source.clip_lengths, self.window_length,
@@ -179,6 +188,11 @@ class TrackingEnv:
     def close(self) -> None:
         self.sim.close()
 
+    def set_curriculum_level(self, level: float) -> None:
+        """Scale the per-episode randomisation by `level` ∈ [0, 1] from the next reset or push on."""
+        self.curriculum_level = float(level)
+        self._episode_rand = at_level(self.cfg.randomization, self.curriculum_level)
+
     def _sample(self, num: int) -> ReferenceWindows:
         source = self.sampler if self.sampler is not None else self.source
         return self._windows(source.sample_windows(num, self.window_length, self.rng))
@@ -188,7 +202,24 @@ class TrackingEnv:
         if abs(fps * self.cfg.control_dt - 1.0) > 1e-6:
             raise HoloError(None, f"reference windows are at {fps:g} fps but the policy runs at "
                                   f"{1.0 / self.cfg.control_dt:g} Hz")
-        return ReferenceWindows.from_dict(w, self.spec.num_bodies, self.spec.num_dofs)
+        windows = ReferenceWindows.from_dict(w, self.spec.num_bodies, self.spec.num_dofs)
+        if self._inverse is not None:
+            windows.dof_ff = self._feedforward(windows, fps)
+        return windows
+
+    def _feedforward(self, w: ReferenceWindows, fps: float) -> np.ndarray:
+        """(N, T, 29) inverse-dynamics offsets along windows `w`, held past each window's valid part."""
+        for c in np.unique(w.clip_index):
+            if int(c) not in self._clip_offsets:
+                whole = self.source.windows(np.array([c]), np.array([0]), int(self.source.clip_lengths[c]))
+                clip = {k: np.asarray(v)[0] for k, v in whole.items() if np.ndim(v) > 1}
+                self._clip_offsets[int(c)] = self._inverse.offsets(clip, fps)
+        length = w.dof_pos.shape[1]
+        frames = w.start[:, None] + np.minimum(np.arange(length)[None, :], (w.valid_length - 1)[:, None])
+        out = np.empty((len(w.start), length, self.num_actions))
+        for i, (c, f) in enumerate(zip(w.clip_index, frames, strict=True)):
+            out[i] = self._clip_offsets[int(c)][f]
+        return out
 
     def _timeout_step(self) -> np.ndarray:
         last = self.windows.valid_length - 1
@@ -214,7 +245,7 @@ class TrackingEnv:
 
     def _reset_envs(self, ids: np.ndarray) -> None:
         """Put environments `ids` at the first frame of their current window, perturbed as configured."""
-        w, rcfg = self.windows, self.cfg.randomization
+        w, rcfg = self.windows, self._episode_rand
         k = len(ids)
         quat = w.root_quat_w[ids, 0]
         qpos = np.concatenate([w.root_pos_w[ids, 0], quat, w.dof_pos[ids, 0]], axis=-1)
@@ -227,7 +258,7 @@ class TrackingEnv:
             self.terrain_seed[ids] = self.rng.integers(0, 2**63 - 1, size=k)
             self._draw_terrains(ids)
         self.sim.set_state(ids, qpos, qvel)
-        if self.cfg.action_offset == "reference":
+        if self.cfg.action_offset != "default":
             held = 0.0  # a = 0 commands the reference itself
         else:
             held = (w.dof_pos[ids, 0] - self.default_dof_pos[ids]) / self.action_scale
@@ -257,7 +288,8 @@ class TrackingEnv:
         sampler = {} if self.sampler is None else {"sampler": self.sampler.state_dict()}
         return {"sim": self.sim.state_dict(), "rng": self.rng.bit_generator.state, **sampler,
                 "clip_index": w.clip_index.copy(), "start": w.start.copy(), "window_length": w.dof_pos.shape[1],
-                "window_sums": _window_sums(w), **{k: getattr(self, k).copy() for k in self._EPISODE_ARRAYS}}
+                "window_sums": _window_sums(w), "curriculum_level": self.curriculum_level,
+                **{k: getattr(self, k).copy() for k in self._EPISODE_ARRAYS}}
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from `state_dict()` of an environment built with the same source, config and seed: the
@@ -281,6 +313,7 @@ class TrackingEnv:
         if self._rough:
             self._draw_terrains(np.arange(self.num_envs))
         self.rng.bit_generator.state = state["rng"]
+        self.set_curriculum_level(float(state.get("curriculum_level", self.curriculum_level)))
         if self.sampler is not None:
             self.sampler.load_state_dict(state["sampler"])
 
@@ -319,8 +352,11 @@ class TrackingEnv:
         self.actions[:, 0] = action
         applied = self.actions[np.arange(n), self.delay]
         rows = np.arange(n)
-        if self.cfg.action_offset == "reference":
-            offset = self.windows.dof_pos[rows, np.minimum(self.step_count + 1, self.windows.valid_length - 1)]
+        if self.cfg.action_offset != "default":
+            nxt = np.minimum(self.step_count + 1, self.windows.valid_length - 1)
+            offset = self.windows.dof_pos[rows, nxt]
+            if self.windows.dof_ff is not None:
+                offset = offset + self.windows.dof_ff[rows, nxt]
         else:
             offset = self.default_dof_pos
         target = offset + self.action_scale * applied
@@ -328,9 +364,9 @@ class TrackingEnv:
         self.push_in -= 1
         pushed = np.flatnonzero(self.push_in <= 0)
         if pushed.size:
-            lin, ang = dr.sample_push(self.cfg.randomization, pushed.size, self.rng)
+            lin, ang = dr.sample_push(self._episode_rand, pushed.size, self.rng)
             self.sim.add_root_velocity(pushed, lin, ang)
-            self.push_in[pushed] = dr.sample_push_steps(self.cfg.randomization, pushed.size,
+            self.push_in[pushed] = dr.sample_push_steps(self._episode_rand, pushed.size,
                                                         self.cfg.control_dt, self.rng)
 
         self.sim.step(target)
