@@ -10,9 +10,17 @@ from rich.markup import escape
 from rich.table import Table
 
 from holodata.core.errors import HoloError
-from holodata.pipeline import PipelineConfig, RunSummary, Source, collect_jobs, load_pipeline, run_pipeline
+from holodata.pipeline import (
+    ClipCounts,
+    PipelineConfig,
+    RunSummary,
+    Source,
+    collect_jobs,
+    load_pipeline,
+    run_pipeline,
+)
 
-from .common import console, counted, fail, print_json, stdout
+from .common import console, fail, print_json, progress, stdout
 
 # `--data DIR` folders of the shared sample layout → catalog dataset and licence.
 SAMPLE_SOURCES = {
@@ -85,8 +93,11 @@ def _with_executor(config: PipelineConfig, executor: str | None, address: str | 
 def _run(config: PipelineConfig, json_out: bool) -> None:
     try:
         total = len(collect_jobs(config))
-        with counted("clips", total, json_out) as tick:
-            summary = run_pipeline(config, on_clip=tick)
+        with progress(json_out, info=True) as bar:
+            task = bar.add_task("clips", total=total, info="")
+            counts = ClipCounts()
+            summary = run_pipeline(config, on_clip=lambda outcome: bar.update(
+                task, advance=1, info=counts_text(counts.add(outcome))))
     except HoloError as e:
         fail(e)
     if json_out:
@@ -117,7 +128,14 @@ def _print_summary(s: RunSummary) -> None:
         table.add_row(o.clip_id, o.source, ", ".join(o.stages_run) or "(cached)", result)
     stdout.print(table)
     packed = f"{len(s.packed)} packed into {s.db}" if s.db else "nothing packed (no database written)"
-    console.print(f"{packed}, {len(s.failed)} failed; catalog: {s.catalog}", highlight=False)
+    counts = s.counts
+    console.print(f"{packed}, {counts.failed} failed, {counts.fresh} of {counts.done} clips fresh (nothing to do); "
+                  f"catalog: {s.catalog}", highlight=False)
+
+
+def counts_text(counts: ClipCounts) -> str:
+    """What the progress bar shows beside the clips done: those failed and those skipped as fresh."""
+    return f"{counts.failed} failed, {counts.fresh} fresh"
 
 
 def register(app: typer.Typer) -> None:

@@ -1,7 +1,8 @@
 """`holo run`: the staged, resumable pipeline import → retarget → validate → score → pack → catalog.
 
-Per clip, each stage writes one artifact under the run folder and a stamp beside it (`holodata.core.stamps`); a
-stage is skipped when its stamp matches its inputs' sha256, its parameters and its code version. Clips run
+Per clip, each stage writes one artifact under the run folder and its entry in the clip's one stamp file
+(`holodata.core.stamps`); a stage is skipped when its entry matches its inputs' sha256, its parameters and its
+code version. Clips run
 in worker processes (`executor = "local"`) or as Ray tasks (`executor = "ray"`, `holodata.core.raypool`) on the
 same stage functions and stamps; the database and the catalog are built at the end from the stamped artifacts, so a
 run killed at any point (even `kill -9`) is finished by running it again, with the same result.
@@ -11,6 +12,7 @@ Layout of a run folder:
     human/<clip>.npz           canonical human motion (human sources only)
     robot/<clip>.npz           HoloMotion NPZ at 50 fps (retargeted, or converted from a robot format)
     reports/<clip>.validate.json, reports/<clip>.score.json
+    stamps/<clip>.json         the clip's stamps: one entry per stage (holodata.core.stamps.ClipStamps)
     db/                        the packed HDF5 database (accepted, valid clips)
     catalog.parquet            one row per clip: provenance, scores, decision, artifacts and hashes
 """
@@ -20,7 +22,7 @@ from __future__ import annotations
 import functools
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,7 +30,7 @@ from holodata.core.config import dataclass_from_dict, read_toml
 from holodata.core.errors import HoloError, error_line
 from holodata.core.files import sha256_file, write_text_atomic
 from holodata.core.inputs import expand_inputs
-from holodata.core.stamps import StageKey, code_version, is_fresh, read_stamp, write_stamp
+from holodata.core.stamps import ClipStamps, StageKey, code_version
 from holodata.core.workers import Executor, per_process, run_jobs
 
 ROBOT_SUFFIXES = (".csv", ".pkl")
@@ -154,13 +156,17 @@ def clip_kind(path: Path) -> str:
     return "robot" if keys & {"ref_dof_pos", "joint_pos"} else "human"
 
 
+def stamps_of(config: PipelineConfig, clip_id: str) -> ClipStamps:
+    return ClipStamps(config.out / "stamps" / f"{clip_id}.json", config.out)
+
+
 def _stage(name: str, out: Path, params: dict, inputs: list[Path], make: Callable[[Path], None],
-           outcome: ClipOutcome) -> Path:
+           outcome: ClipOutcome, stamps: ClipStamps) -> Path:
     """Run `make(out)` unless `out` is fresh for these inputs, parameters and `STAGE_CODE[name]`; stamp it."""
-    key = StageKey(name, code_version(*STAGE_CODE[name]), params, tuple(sha256_file(p) for p in inputs))
-    if not is_fresh(out, key):
+    key = StageKey(name, code_version(*STAGE_CODE[name]), params, tuple(stamps.sha256(p) for p in inputs))
+    if not stamps.is_fresh(out, key):
         make(out)
-        write_stamp(out, key)
+        stamps.record(out, key)
         outcome.stages_run.append(name)
     outcome.artifacts[name] = str(out)
     return out
@@ -171,21 +177,22 @@ def run_clip(job: ClipJob, config: PipelineConfig) -> ClipOutcome:
     out = config.out
     outcome = ClipOutcome(job.clip_id, job.source.dataset_name, str(job.path))
     try:
+        stage = functools.partial(_stage, outcome=outcome, stamps=stamps_of(config, job.clip_id))
         robot_npz = out / "robot" / f"{job.clip_id}.npz"
         if clip_kind(job.path) == "human":
-            human_npz = _stage("import", out / "human" / f"{job.clip_id}.npz",
-                               {"format": job.source.format, "fps": config.import_fps,
-                                "body_model": job.source.body_model},
-                               [job.path], lambda p: _import(job, config, p), outcome)
-            _stage("retarget", robot_npz, {"config": _file_digest(config.retarget_config), **_provenance(job)},
-                   [human_npz], lambda p: _retarget(job, human_npz, config, p), outcome)
+            human_npz = stage("import", out / "human" / f"{job.clip_id}.npz",
+                              {"format": job.source.format, "fps": config.import_fps,
+                               "body_model": job.source.body_model},
+                              [job.path], lambda p: _import(job, config, p))
+            stage("retarget", robot_npz, {"config": _file_digest(config.retarget_config), **_provenance(job)},
+                  [human_npz], lambda p: _retarget(job, human_npz, config, p))
         else:
-            _stage("convert", robot_npz, {"format": job.source.format, **_provenance(job)}, [job.path],
-                   lambda p: _convert(job, p), outcome)
-        _stage("validate", out / "reports" / f"{job.clip_id}.validate.json", {"strict": config.strict_validate},
-               [robot_npz], lambda p: _validate(robot_npz, config, p), outcome)
-        _stage("score", out / "reports" / f"{job.clip_id}.score.json", {"config": _file_digest(config.score_config)},
-               [robot_npz], lambda p: _score(robot_npz, config, p), outcome)
+            stage("convert", robot_npz, {"format": job.source.format, **_provenance(job)}, [job.path],
+                  lambda p: _convert(job, p))
+        stage("validate", out / "reports" / f"{job.clip_id}.validate.json", {"strict": config.strict_validate},
+              [robot_npz], lambda p: _validate(robot_npz, config, p))
+        stage("score", out / "reports" / f"{job.clip_id}.score.json", {"config": _file_digest(config.score_config)},
+              [robot_npz], lambda p: _score(robot_npz, config, p))
     except Exception as e:  # one bad clip must not stop the corpus
         outcome.ok, outcome.error = False, error_line(e)
     return outcome
@@ -254,6 +261,22 @@ def _file_digest(path: str | None) -> str | None:
 
 
 @dataclass
+class ClipCounts:
+    """Clips finished so far (`done`, whatever their result), of which `failed` failed and `fresh` had nothing to
+    do (every stage skipped: its stamps matched). What a progress display shows beside the count and ETA."""
+
+    done: int = 0
+    failed: int = 0
+    fresh: int = 0
+
+    def add(self, outcome: ClipOutcome) -> ClipCounts:
+        self.done += 1
+        self.failed += not outcome.ok
+        self.fresh += outcome.ok and not outcome.stages_run
+        return self
+
+
+@dataclass
 class RunSummary:
     """db: the packed database, None when no clip was packed (then none was written)."""
 
@@ -266,6 +289,13 @@ class RunSummary:
     @property
     def failed(self) -> list[ClipOutcome]:
         return [o for o in self.outcomes if not o.ok]
+
+    @property
+    def counts(self) -> ClipCounts:
+        counts = ClipCounts()
+        for o in self.outcomes:
+            counts.add(o)
+        return counts
 
 
 def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] | None = None) -> RunSummary:
@@ -297,8 +327,8 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
                       compression=config.compression, with_bodies=config.with_bodies, validate=False)
         for rej in result.rejected:
             not_packed[Path(rej.file).stem] = rej.reason
-        sha = {s["file"]: s["sha256"] for s in result.shards}
-        shards = {c.motion_key: (str(db / c.shard_file), sha.get(c.shard_file)) for c in result.clips}
+        where = {s["file"]: (str(db / s["file"]), s["sha256"]) for s in result.shards}  # one pair per shard
+        shards = {c.motion_key: where[c.shard_file] for c in result.clips}
     catalog = config.out / "catalog.parquet"
     write_run_catalog(outcomes, jobs, config, shards, catalog)
     packed = [c for c in packable if c not in not_packed]
@@ -332,38 +362,47 @@ def _packable(outcomes: list[ClipOutcome], config: PipelineConfig) -> tuple[list
     return keep, why
 
 
-def write_run_catalog(outcomes: list[ClipOutcome], jobs: list[ClipJob], config: PipelineConfig,
+def write_run_catalog(outcomes: Iterable[ClipOutcome], jobs: list[ClipJob], config: PipelineConfig,
                       packed: dict[str, tuple[str, str]], path: Path) -> Path:
-    """One catalog row per clip from the stamped artifacts.
+    """One catalog row per clip from the stamped artifacts, streamed: each clip's reports and stamps are read
+    when its row is made, and rows go to the catalog in batches (`write_catalog`), never all in memory.
 
     `packed` maps clip id → (shard path, shard sha256) for the clips in the database. Hashes come from the
     stamps, so an interrupted-and-resumed run catalogues exactly what an uninterrupted one does.
     """
-    from holodata.catalog.clips import clip_row, write_catalog
+    from holodata.catalog.clips import write_catalog
 
     by_id = {j.clip_id: j for j in jobs}
-    rows = []
-    for o in outcomes:
-        job = by_id[o.clip_id]
-        stamps = {stage: read_stamp(artifact) for stage, artifact in o.artifacts.items()}
-        artifacts = dict(o.artifacts)
-        hashes = {stage: st["sha256"] for stage, st in stamps.items()}
-        if o.clip_id in packed:
-            artifacts["db_shard"], hashes["db_shard"] = packed[o.clip_id]
-        score = json.loads(Path(o.artifacts["score"]).read_text()) if "score" in o.artifacts else {}
-        report = json.loads(Path(o.artifacts["validate"]).read_text()) if "validate" in o.artifacts else {}
-        named = {k: v for k, v in score.items() if k not in ("file", "decision", "reasons", "score")}
-        extra = {"ok": o.ok, "error": o.error, "valid": report.get("ok"),
-                 "validate_errors": "; ".join(report.get("errors", []))}
-        extra.update({f"code_version_{stage}": st["code"] for stage, st in stamps.items()})
-        rows.append(clip_row(
-            clip_id=o.clip_id, source_dataset=job.source.dataset_name, licence=job.source.licence,
-            source_file=job.path, importer="retarget" if "retarget" in o.artifacts else "convert",
-            importer_params={"format": job.source.format, "fps": config.import_fps,
-                             "body_model": job.source.body_model},
-            retarget_config=_file_digest(config.retarget_config), num_frames=named.get("frames"),
-            fps=50.0 if named else None, decision=score.get("decision"), score=score.get("score"), scores=named,
-            reasons=score.get("reasons", ()), accepted=o.clip_id in packed, artifacts=artifacts,
-            artifact_sha256=hashes, extra=extra, code=stamps.get("score", {}).get("code"), root=path.parent))
-    write_catalog(rows, path)
+    retarget_config = _file_digest(config.retarget_config)
+    write_catalog((_catalog_row(o, by_id[o.clip_id], config, packed, retarget_config, path.parent)
+                   for o in outcomes), path)
     return path
+
+
+def _catalog_row(o: ClipOutcome, job: ClipJob, config: PipelineConfig, packed: dict[str, tuple[str, str]],
+                 retarget_config: str | None, root: Path) -> dict:
+    from holodata.catalog.clips import clip_row
+
+    entries = stamps_of(config, o.clip_id).entries
+    stamps = {stage: entries[stage] for stage in o.artifacts}
+    artifacts = dict(o.artifacts)
+    hashes = {stage: st["sha256"] for stage, st in stamps.items()}
+    if o.clip_id in packed:
+        artifacts["db_shard"], hashes["db_shard"] = packed[o.clip_id]
+    score = json.loads(Path(o.artifacts["score"]).read_text()) if "score" in o.artifacts else {}
+    report = json.loads(Path(o.artifacts["validate"]).read_text()) if "validate" in o.artifacts else {}
+    named = {k: v for k, v in score.items() if k not in ("file", "decision", "reasons", "score")}
+    extra = {"ok": o.ok, "error": o.error, "valid": report.get("ok"),
+             "validate_errors": "; ".join(report.get("errors", []))}
+    extra.update({f"code_version_{stage}": st["code"] for stage, st in stamps.items()})
+    # The first stage hashed the source file this run: the driver need not read it again.
+    first = stamps.get("import") or stamps.get("convert")
+    return clip_row(
+        clip_id=o.clip_id, source_dataset=job.source.dataset_name, licence=job.source.licence,
+        source_file=job.path, source_sha256=first["inputs"][0] if first else None,
+        importer="retarget" if "retarget" in o.artifacts else "convert",
+        importer_params={"format": job.source.format, "fps": config.import_fps, "body_model": job.source.body_model},
+        retarget_config=retarget_config, num_frames=named.get("frames"),
+        fps=50.0 if named else None, decision=score.get("decision"), score=score.get("score"), scores=named,
+        reasons=score.get("reasons", ()), accepted=o.clip_id in packed, artifacts=artifacts,
+        artifact_sha256=hashes, extra=extra, code=stamps.get("score", {}).get("code"), root=root)

@@ -9,7 +9,16 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.catalog.clips import clip_row, config_hash, query, read_catalog, summarize, verify_catalog, write_catalog
+from holodata.catalog.clips import (
+    clip_row,
+    config_hash,
+    query,
+    read_catalog,
+    rows_to_table,
+    summarize,
+    verify_catalog,
+    write_catalog,
+)
 from holodata.catalog.sources import load_sources
 from holodata.core.errors import HoloError
 from holodata.core.files import sha256_file
@@ -67,6 +76,62 @@ def test_the_same_clips_give_the_same_catalog_bytes(tmp_path):
     # No timestamps or timings in a row: a catalog can be compared, and hashed, across runs and machines.
     first = write_catalog(_rows(tmp_path), tmp_path / "a.parquet").read_bytes()
     assert write_catalog(_rows(tmp_path), tmp_path / "b.parquet").read_bytes() == first
+
+
+def _many_rows(n: int, payload: int = 2000):
+    """`n` rows made one at a time (a generator), each carrying `payload` characters of reasons: what a
+    corpus-sized run hands the catalog."""
+    for i in range(n):
+        yield clip_row(clip_id=f"clip{i:06d}", source_dataset="amass", licence="AMASS licence",
+                       source_file=f"/corpus/clip{i:06d}.npz", source_sha256="0" * 64, importer="retarget",
+                       num_frames=100 + i, fps=50.0, decision="accept", score=0.5, scores={"jitter": i * 1e-3},
+                       reasons=["x" * payload], artifacts={"robot": f"/run/robot/clip{i:06d}.npz"},
+                       artifact_sha256={"robot": "1" * 64}, extra={"ok": True, "error": None}, code="holo test")
+
+
+def _peak_bytes_writing(n: int, path: Path, batch_rows: int) -> int:
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        write_catalog(_many_rows(n), path, batch_rows=batch_rows)
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_the_catalog_is_written_streaming_one_batch_of_rows_in_memory(tmp_path):
+    import pyarrow.parquet as pq
+
+    batch = 400
+    one = _peak_bytes_writing(batch, tmp_path / "one.parquet", batch)
+    eight = _peak_bytes_writing(8 * batch, tmp_path / "eight.parquet", batch)
+    # Holding every row would take about eight times one batch's memory; streamed, only the clip ids grow.
+    assert eight < 1.5 * one, (one, eight)
+    got = pq.ParquetFile(tmp_path / "eight.parquet")
+    assert got.metadata.num_row_groups == 8
+    assert got.read().to_pylist() == rows_to_table(list(_many_rows(8 * batch))).to_pylist()
+    # Batches do not change a small catalog's bytes: one row group, as a whole-table write gives.
+    write_catalog(_many_rows(30), tmp_path / "whole.parquet")
+    write_catalog(_many_rows(30), tmp_path / "batched.parquet", batch_rows=7)
+    assert pq.read_table(tmp_path / "batched.parquet").equals(pq.read_table(tmp_path / "whole.parquet"))
+
+
+def test_an_extra_column_is_typed_over_every_batch(tmp_path):
+    import pyarrow as pa
+
+    def rows(values):
+        return [clip_row(clip_id=f"c{i}", source_dataset="a", licence="l", source_file="/x", source_sha256="0",
+                         importer="convert", extra={"value": v}, code="holo test") for i, v in enumerate(values)]
+
+    path = write_catalog(rows([None, None, 3, 4, 2.5]), tmp_path / "c.parquet", batch_rows=2)
+    table = read_catalog(path)
+    assert table.schema.field("value").type == pa.float64()
+    assert table.column("value").to_pylist() == [None, None, 3.0, 4.0, 2.5]
+    with pytest.raises(HoloError, match="catalog field 'value' mixes value types"):
+        write_catalog(rows(["a", "b", 1]), tmp_path / "bad.parquet", batch_rows=2)
+    assert not (tmp_path / "bad.parquet").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.parquet"]  # no spool or temporary left
 
 
 def test_summary_by_source(tmp_path):

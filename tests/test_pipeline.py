@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import astuple
 from pathlib import Path
 
 import h5py
@@ -136,6 +137,79 @@ def test_kill_9_at_any_point_then_rerun_gives_the_same_result(tmp_path):
     assert got["db"].keys() == ref["db"].keys()
     assert got["db"] == ref["db"]
     assert got["catalog"] == ref["catalog"]
+
+
+def walk_corpus(tmp_path: Path, walks: int = 1, bad: bool = False):
+    """A PipelineConfig over `walks` short generated walks (and one file that is no motion, if `bad`)."""
+    from holodata.demo import write_demo_amass
+    from holodata.pipeline import PipelineConfig, Source
+
+    for i in range(walks):
+        write_demo_amass(tmp_path / "in" / f"walk{i}.npz", seconds=1.0 + 0.2 * i, stand_seconds=0.3,
+                         cadence_hz=0.8 + 0.1 * i)
+    if bad:
+        (tmp_path / "in" / "bad.csv").write_text("not a motion\n")
+    return PipelineConfig(out=tmp_path / "run", sources=(Source("walk", (str(tmp_path / "in"),)),))
+
+
+def per_clip_files(run: Path) -> list[str]:
+    return sorted(str(p.relative_to(run)) for p in run.rglob("*")
+                  if p.is_file() and p.relative_to(run).parts[0] not in ("db", "catalog.parquet"))
+
+
+def test_one_stamp_file_per_clip_and_what_changed_is_redone_exactly(tmp_path):
+    from holodata.pipeline import run_pipeline
+
+    config = walk_corpus(tmp_path)
+    first = run_pipeline(config)
+    run = config.out
+    assert per_clip_files(run) == ["human/walk__walk0.npz", "reports/walk__walk0.score.json",
+                                   "reports/walk__walk0.validate.json", "robot/walk__walk0.npz",
+                                   "stamps/walk__walk0.json"]
+    stamp = json.loads((run / "stamps" / "walk__walk0.json").read_text())["stages"]
+    assert {s: e["output"] for s, e in stamp.items()} == {
+        "import": "human/walk__walk0.npz", "retarget": "robot/walk__walk0.npz",
+        "validate": "reports/walk__walk0.validate.json", "score": "reports/walk__walk0.score.json"}
+    reference = db_state(run) | {"robot": (run / "robot" / "walk__walk0.npz").read_bytes()}
+
+    def rerun() -> list[str]:
+        return run_pipeline(config).outcomes[0].stages_run
+
+    assert first.outcomes[0].stages_run == ["import", "retarget", "validate", "score"]
+    assert rerun() == []
+    (run / "reports" / "walk__walk0.score.json").unlink()
+    assert rerun() == ["score"]
+    # An output whose bytes are not the recorded ones is made again; the same bytes again leave what reads it be.
+    (run / "robot" / "walk__walk0.npz").write_bytes(b"changed")
+    assert rerun() == ["retarget"]
+    # A torn or foreign stamp file is no stamp: every stage again, to the same bytes.
+    (run / "stamps" / "walk__walk0.json").write_text('{"stages": {"imp')
+    assert rerun() == ["import", "retarget", "validate", "score"]
+    assert db_state(run) | {"robot": (run / "robot" / "walk__walk0.npz").read_bytes()} == reference
+    assert not list((run / "stamps").glob(".*"))  # written by rename: no temporary left
+
+
+def test_progress_counts_clips_done_failed_and_fresh_as_they_finish(tmp_path):
+    from holodata.pipeline import ClipCounts, run_pipeline
+
+    config = walk_corpus(tmp_path, walks=2, bad=True)
+
+    def counted_run() -> list[tuple[int, int, int]]:
+        counts, seen = ClipCounts(), []
+        run_pipeline(config, on_clip=lambda o: seen.append(astuple(counts.add(o))))
+        return seen
+
+    first = counted_run()
+    assert [done for done, _, _ in first] == [1, 2, 3] and first[-1] == (3, 1, 0)
+    assert counted_run()[-1] == (3, 1, 2)  # the walks had nothing to do; the bad file failed again
+    (config.out / "reports" / "walk__walk1.score.json").unlink()
+    assert counted_run()[-1] == (3, 1, 1)
+    # The command's last line says the same.
+    toml = tmp_path / "corpus.toml"
+    toml.write_text(f'out = "run"\n[[sources]]\nname = "walk"\npaths = ["{tmp_path / "in"}"]\n')
+    result = runner.invoke(app, ["run", str(toml)])
+    assert result.exit_code == 1
+    assert ", 1 failed, 2 of 3 clips fresh (nothing to do); catalog: " in result.output, result.output
 
 
 @requires_shared

@@ -41,10 +41,9 @@ def corpus(tmp_path: Path, walks: int = 2, executor: str | None = None) -> Path:
 
 
 def run_state(run: Path) -> dict:
-    """The database's and the catalog's bytes (neither holds a timestamp) and every per-clip artifact's."""
-    files = {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
-             if p.is_file() and not p.name.endswith(".stamp.json")}
-    return files
+    """The bytes of every file of a run: the database, the catalog, each per-clip artifact and stamp file (none
+    holds a timestamp or a timing)."""
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()}
 
 
 def holo_run(toml: Path, *extra) -> dict:
@@ -61,7 +60,7 @@ def test_the_ray_executor_gives_the_local_runs_database_catalog_and_artifacts(tm
     (tmp_path / "run").rename(tmp_path / "local")  # same folder for both: provenance records paths
     got = holo_run(toml, "--executor", "ray", "--workers", "2")
     assert not ray.is_initialized()  # the local instance it started is shut down
-    assert got["code"] == 1, got["output"]
+    assert got["code"] == 1 and got["summary"], got["output"]
     assert got["summary"]["packed"] == local["summary"]["packed"] and len(got["summary"]["packed"]) == 2
     assert [c["ok"] for c in got["summary"]["clips"]] == [c["ok"] for c in local["summary"]["clips"]]
     state = run_state(tmp_path / "run")

@@ -16,10 +16,13 @@ from __future__ import annotations
 import ast
 import functools
 import hashlib
+import itertools
 import json
 import operator
 import os
+import pickle
 import subprocess
+import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -138,38 +141,98 @@ def _stored_path(path: str | os.PathLike, root: str | os.PathLike | None) -> str
     return str(p)
 
 
-def rows_to_table(rows: list[dict]) -> pa.Table:
-    """Rows → a table with the core columns first, then scores, artifacts and extras in sorted order."""
-    names = {k for r in rows for k in r}
-    unknown = names - set(CORE_SCHEMA.names)
-    scores = sorted(n for n in unknown if n.startswith(SCORE_PREFIX))
-    artifacts = sorted(n for n in unknown if n.startswith(ARTIFACT_PREFIX))
-    extras = sorted(unknown - set(scores) - set(artifacts))
-    fields = list(CORE_SCHEMA)
-    fields += [pa.field(n, pa.float64()) for n in scores]
-    fields += [pa.field(n, pa.string()) for n in artifacts]
-    columns = {f.name: [r.get(f.name) for r in rows] for f in fields}
-    arrays = [pa.array(columns[f.name], type=f.type) for f in fields]
-    for n in extras:
+def rows_to_table(rows: list[dict], schema: pa.Schema | None = None) -> pa.Table:
+    """Rows → a table with the core columns first, then scores, artifacts and extras in sorted order
+    (`schema`: the one of the whole catalog these rows are part of; by default, the rows' own)."""
+    schema = schema or _Columns().add(rows).schema()
+    arrays = []
+    for f in schema:
         try:
-            arrays.append(pa.array([r.get(n) for r in rows]))
+            arrays.append(pa.array([r.get(f.name) for r in rows], type=f.type))
         except (pa.ArrowInvalid, pa.ArrowTypeError) as e:
-            raise HoloError(None, f"catalog field {n!r} mixes value types ({e})") from None
-        fields.append(pa.field(n, arrays[-1].type))
-    schema = pa.schema(fields, metadata={"holo_catalog_version": CATALOG_VERSION})
+            raise HoloError(None, f"catalog field {f.name!r} mixes value types ({e})") from None
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-def write_catalog(rows: list[dict], path: str | os.PathLike) -> Path:
-    """Write the rows as a Parquet file, atomically (a killed run leaves the previous catalog)."""
+class _Columns:
+    """The catalog's columns, gathered batch by batch: names, and each extra's type as Arrow infers it from the
+    values (a column all None so far is null-typed; integers and floats make a float column)."""
+
+    def __init__(self):
+        self.names: set[str] = set()
+        self.extra_types: dict[str, pa.DataType] = {}
+
+    def add(self, rows: list[dict]) -> _Columns:
+        names = {k for r in rows for k in r}
+        self.names |= names
+        for n in names - set(CORE_SCHEMA.names):
+            if n.startswith((SCORE_PREFIX, ARTIFACT_PREFIX)):
+                continue
+            try:
+                kind = pa.array([r.get(n) for r in rows]).type
+            except (pa.ArrowInvalid, pa.ArrowTypeError) as e:
+                raise HoloError(None, f"catalog field {n!r} mixes value types ({e})") from None
+            self.extra_types[n] = _merged(n, self.extra_types.get(n, pa.null()), kind)
+        return self
+
+    def schema(self) -> pa.Schema:
+        unknown = self.names - set(CORE_SCHEMA.names)
+        scores = sorted(n for n in unknown if n.startswith(SCORE_PREFIX))
+        artifacts = sorted(n for n in unknown if n.startswith(ARTIFACT_PREFIX))
+        extras = sorted(unknown - set(scores) - set(artifacts))
+        fields = list(CORE_SCHEMA)
+        fields += [pa.field(n, pa.float64()) for n in scores]
+        fields += [pa.field(n, pa.string()) for n in artifacts]
+        fields += [pa.field(n, self.extra_types[n]) for n in extras]
+        return pa.schema(fields, metadata={"holo_catalog_version": CATALOG_VERSION})
+
+
+def _merged(name: str, a: pa.DataType, b: pa.DataType) -> pa.DataType:
+    if a == b or pa.types.is_null(b):
+        return a
+    if pa.types.is_null(a):
+        return b
+    if {a, b} == {pa.int64(), pa.float64()}:
+        return pa.float64()
+    raise HoloError(None, f"catalog field {name!r} mixes value types ({a} and {b})")
+
+
+# Rows per Parquet row group, and so the most rows `write_catalog` holds in memory at once.
+BATCH_ROWS = 16384
+
+
+def write_catalog(rows: Iterable[dict], path: str | os.PathLike, batch_rows: int = BATCH_ROWS) -> Path:
+    """Write the rows as a Parquet file, atomically (a killed run leaves the previous catalog).
+
+    Streamed: `rows` (any iterable, a generator too) is consumed once, `batch_rows` at a time; each batch is
+    spooled to a temporary file beside the catalog, then written as one row group once every batch is seen
+    (the columns are the union over all rows). So at most one batch of rows is in memory, plus the clip ids
+    (a clip id twice is refused). The same rows give the same bytes.
+    """
     path = Path(path)
-    ids = [r.get("clip_id") for r in rows]
-    if len(set(ids)) != len(ids):
-        dup = next(i for i in ids if ids.count(i) > 1)
-        raise HoloError(path, f"clip_id {dup!r} appears in more than one row")
-    table = rows_to_table(rows)
+    columns, seen, count = _Columns(), set(), 0
     with atomic_write(path) as tmp:
-        pq.write_table(table, tmp)
+        with tempfile.TemporaryFile(dir=tmp.parent, prefix=f".{path.name}.", suffix=".spool") as spool:
+            batch: list[dict] = []
+            for row in itertools.chain(rows, [None]):
+                if row is not None:
+                    clip = row.get("clip_id")
+                    if clip in seen:
+                        raise HoloError(path, f"clip_id {clip!r} appears in more than one row")
+                    seen.add(clip)
+                    batch.append(row)
+                if batch and (row is None or len(batch) == batch_rows):
+                    columns.add(batch)
+                    pickle.dump(batch, spool, protocol=pickle.HIGHEST_PROTOCOL)
+                    count += 1
+                    batch = []
+            spool.seek(0)
+            schema = columns.schema()
+            with pq.ParquetWriter(tmp, schema) as writer:
+                if not count:
+                    writer.write_table(rows_to_table([], schema))
+                for _ in range(count):
+                    writer.write_table(rows_to_table(pickle.load(spool), schema))
     return path
 
 

@@ -1,10 +1,10 @@
 """Content-addressed stage caching: a stage's output is reused only when its inputs, parameters and code
 are unchanged.
 
-Each output file `X` gets a sidecar `X.stamp.json` holding the stage key (sha256 over the stage name, the
-code version, the canonical JSON of the parameters and the input files' sha256) and the output's own
-sha256. Outputs and stamps are both written atomically and the stamp last, so a run killed at any point
-leaves either a complete, stamped output or something a rerun recomputes.
+Each item (a clip) has one stamp file (`ClipStamps`) with an entry per stage: the stage key (sha256 over the
+stage name, the code version, the canonical JSON of the parameters and the input files' sha256), the output's
+path and its own sha256. Outputs and the stamp file are both written atomically and the stamp last, so a run
+killed at any point leaves either complete, stamped outputs or something a rerun recomputes.
 """
 
 from __future__ import annotations
@@ -68,31 +68,67 @@ class StageKey:
         return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def stamp_path(output: Path) -> Path:
-    return output.with_name(output.name + ".stamp.json")
+class ClipStamps:
+    """The stamp file of one item (a clip): an entry per stage, rewritten whole after each stage's output.
+
+    An entry is the stage key's digest, the output's path (relative to `root`, the run folder, so that the folder
+    can be moved as a whole) and sha256, and the key's parts (stage, code version, parameters' hash, inputs'
+    sha256). One file per clip instead of one per artifact: a corpus of millions of clips is files on shared
+    storage, and a rerun reads one stamp per clip. The file is replaced atomically (temp + rename) after the
+    output it records is in place, so a run killed at any point leaves complete, stamped outputs or something
+    a rerun recomputes; a lost update (two writers of one clip, which a run never has) costs a recompute only.
+    """
+
+    def __init__(self, path: str | os.PathLike, root: str | os.PathLike):
+        self.path, self.root = Path(path), Path(root)
+        self.entries: dict[str, dict] = _read_entries(self.path)
+        self._sha: dict[Path, str] = {}
+
+    def sha256(self, path: str | os.PathLike) -> str:
+        """The file's sha256, hashed once while this object lives (a stage's output is the next one's input);
+        a stage that writes the file again records its new hash."""
+        path = Path(path)
+        if path not in self._sha:
+            self._sha[path] = sha256_file(path)
+        return self._sha[path]
+
+    def name(self, output: str | os.PathLike) -> str:
+        output = Path(output)
+        try:
+            return output.relative_to(self.root).as_posix()
+        except ValueError:
+            return str(output)
+
+    def is_fresh(self, output: str | os.PathLike, key: StageKey) -> bool:
+        """True when the stage's entry carries `key` for `output` and the file still has the recorded sha256."""
+        entry = self.entries.get(key.stage)
+        if not isinstance(entry, dict) or (entry.get("key"), entry.get("output")) != (key.digest, self.name(output)):
+            return False
+        try:
+            return entry.get("sha256") == self.sha256(output)
+        except OSError:  # the output is gone
+            return False
+
+    def record(self, output: str | os.PathLike, key: StageKey) -> dict:
+        """Record that `output` was made from `key` (call once the output itself is in place)."""
+        output = Path(output)
+        self._sha[output] = sha256_file(output)
+        self.entries[key.stage] = {"key": key.digest, "stage": key.stage, "code": key.code,
+                                   "params_sha256": params_hash(key.params), "inputs": list(key.inputs),
+                                   "output": self.name(output), "sha256": self._sha[output]}
+        write_text_atomic(self.path, json.dumps({"version": STAMP_VERSION, "stages": self.entries}, sort_keys=True,
+                                                indent=1, default=str))
+        return self.entries[key.stage]
 
 
-def is_fresh(output: str | os.PathLike, key: StageKey) -> bool:
-    """True when `output` exists, its stamp carries `key` and the file still has the stamped sha256."""
-    output = Path(output)
-    sp = stamp_path(output)
-    if not (output.is_file() and sp.is_file()):
-        return False
+STAMP_VERSION = 1
+
+
+def _read_entries(path: Path) -> dict[str, dict]:
+    """The stage entries of a stamp file; none when it is missing or unreadable (its stages are redone)."""
     try:
-        stamp = json.loads(sp.read_text())
+        doc = json.loads(path.read_text())
     except (OSError, ValueError):
-        return False
-    return stamp.get("key") == key.digest and stamp.get("sha256") == sha256_file(output)
-
-
-def write_stamp(output: str | os.PathLike, key: StageKey, **extra) -> dict:
-    """Record that `output` was made from `key` (call after the output itself is in place)."""
-    output = Path(output)
-    stamp = {"key": key.digest, "stage": key.stage, "code": key.code, "params_sha256": params_hash(key.params),
-             "inputs": list(key.inputs), "sha256": sha256_file(output), **extra}
-    write_text_atomic(stamp_path(output), json.dumps(stamp, sort_keys=True, indent=1, default=str))
-    return stamp
-
-
-def read_stamp(output: str | os.PathLike) -> dict:
-    return json.loads(stamp_path(Path(output)).read_text())
+        return {}
+    stages = doc.get("stages") if isinstance(doc, dict) and doc.get("version") == STAMP_VERSION else None
+    return dict(stages) if isinstance(stages, dict) else {}
