@@ -5,6 +5,7 @@ Every Ray instance here is bound to 127.0.0.1, has one or two CPUs, and is shut 
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -42,8 +43,9 @@ def corpus(tmp_path: Path, walks: int = 2, executor: str | None = None) -> Path:
 
 def run_state(run: Path) -> dict:
     """The bytes of every file of a run: the database, the catalog, each per-clip artifact and stamp file (none
-    holds a timestamp or a timing)."""
-    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()}
+    holds a timestamp or a timing); not the temporaries a killed writer leaves (`.<name>.*.tmp`)."""
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
+            if p.is_file() and not (p.name.startswith(".") and p.name.endswith(".tmp"))}
 
 
 def holo_run(toml: Path, *extra) -> dict:
@@ -218,3 +220,82 @@ def test_an_interrupt_cancels_every_outstanding_task(tmp_path):
     finally:
         ray.shutdown()
     assert len(list(tmp_path.iterdir())) <= 2
+
+
+def marked(mark: str) -> list[int]:
+    """Processes whose environment carries HOLO_TEST_MARK=`mark`: a driver and every process it started, Ray's
+    included (they inherit its environment)."""
+    pids, want = [], f"HOLO_TEST_MARK={mark}".encode()
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and want in (entry / "environ").read_bytes().split(b"\0"):
+                pids.append(int(entry.name))
+        except OSError:  # gone, or not ours
+            pass
+    return pids
+
+
+def end_all(mark: str, grace_s: float) -> list[int]:
+    """Wait up to `grace_s` for the marked processes to end by themselves, then SIGKILL what is left and wait
+    for it to be gone; returns the pids that had to be killed."""
+    deadline = time.monotonic() + grace_s
+    while marked(mark) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    left = marked(mark)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    deadline = time.monotonic() + 30
+    while marked(mark) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return left
+
+
+def complete_clips(stamps: Path) -> set[str]:
+    """Clips whose stamp file records all four stages (their outputs are in place before it)."""
+    done = set()
+    for p in stamps.glob("*.json"):
+        try:
+            if len(json.loads(p.read_text())["stages"]) == 4:
+                done.add(p.stem)
+        except (OSError, ValueError):
+            pass
+    return done
+
+
+def test_kill_9_of_the_driver_then_the_same_command_finishes_the_job(tmp_path):
+    if not Path("/proc/self/environ").is_file():
+        pytest.skip("needs /proc to find the processes of the killed driver's Ray instance")
+    toml = corpus(tmp_path, walks=4)
+    config = load_pipeline(toml)
+    run_pipeline(config)
+    reference = run_state(config.out)
+    config.out.rename(tmp_path / "local")  # same folder for both: provenance records paths
+    mark = secrets.token_hex(8)
+    env = {**os.environ, "HOLO_TEST_MARK": mark, "PYTHONPATH": str(REPO)}
+    driver = subprocess.Popen([sys.executable, "-m", "cli.app", "run", str(toml), "--executor", "ray", "--workers",
+                               "1"], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not complete_clips(config.out / "stamps") and driver.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert driver.poll() is None, "the run ended before a clip was done"
+        driver.send_signal(signal.SIGKILL)  # mid-run: one clip done, the others not
+        driver.wait()
+    finally:
+        driver.kill()
+        # Ray's core goes with its driver; its two node agents take about a minute to notice (then SIGKILL).
+        end_all(mark, grace_s=20)
+    assert not marked(mark)
+    assert not (config.out / "catalog.parquet").exists()
+    done_before = complete_clips(config.out / "stamps")
+    assert 1 <= len(done_before) < 4
+
+    again = holo_run(toml, "--executor", "ray", "--workers", "1")
+    assert not ray.is_initialized()
+    assert again["code"] == 1 and again["summary"], again["output"]  # the bad file, as in the local run
+    fresh = {c["clip_id"] for c in again["summary"]["clips"] if c["ok"] and not c["stages_run"]}
+    assert fresh == done_before  # what the killed run finished is not done again
+    assert run_state(config.out) == reference
