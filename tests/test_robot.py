@@ -30,6 +30,12 @@ def test_joint_order_and_gains_match_the_table():
         assert s.action_scale[j] == pytest.approx(scale, abs=0.001)
 
 
+def test_the_spec_is_built_once_per_process_however_it_is_asked_for():
+    # Every stage asks for it, some as g1(), some passing their robot_xml (None by default): one model load
+    # (~0.2 s and tens of MB per worker process), not one per spelling.
+    assert g1() is g1(None) is g1(robot_xml=None)
+
+
 def test_default_pose_stands_on_the_floor():
     s = g1()
     assert s.default_dof_pos[s.joint_names.index("left_knee_joint")] == pytest.approx(0.669)

@@ -132,13 +132,13 @@ def clip_row(*, clip_id: str, source_dataset: str, licence: str, source_file: st
 
 
 def _stored_path(path: str | os.PathLike, root: str | os.PathLike | None) -> str:
-    p = Path(path)
+    # os.path rather than pathlib: a corpus-sized catalog stores millions of these, and pathlib's objects cost
+    # more than the lstat calls of resolving.
     if root is not None:
-        try:
-            return p.resolve().relative_to(Path(root).resolve()).as_posix()
-        except ValueError:
-            pass
-    return str(p)
+        real, base = os.path.realpath(path), os.path.realpath(root)
+        if real == base or real.startswith(base.rstrip(os.sep) + os.sep):
+            return Path(os.path.relpath(real, base)).as_posix()
+    return str(Path(path))
 
 
 def rows_to_table(rows: list[dict], schema: pa.Schema | None = None) -> pa.Table:

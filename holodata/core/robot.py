@@ -169,9 +169,14 @@ def _load_model(xml_path: Path) -> mujoco.MjModel:
         raise HoloError(xml_path, f"cannot load MJCF: {str(e).splitlines()[0]}") from None
 
 
-@functools.lru_cache(maxsize=4)
 def g1(robot_xml: str | None = None) -> RobotSpec:
-    """The G1 29-DoF spec, read from the MJCF and checked against the expected joint order."""
+    """The G1 29-DoF spec, read from the MJCF and checked against the expected joint order; built once per process
+    and MJCF, however it is asked for (`g1()` and `g1(None)` are one spec, not two loads of the model)."""
+    return _g1(robot_xml)
+
+
+@functools.lru_cache(maxsize=4)
+def _g1(robot_xml: str | None) -> RobotSpec:
     xml_path = resolve_robot_xml(robot_xml)
     model = _load_model(xml_path)
     hinge = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
