@@ -17,6 +17,13 @@ QUICK = {
     "bench_train_ppo.py": ["--envs", "4", "--minibatches", "2", "--repeats", "1", "--no-iteration"],
 }
 
+# Keys scripts and the README read from a benchmark's last line.
+KEYS = {
+    "bench_pipeline.py": {"clips", "local_clips_per_s", "ray_clips_per_s", "ray_over_local", "overhead_ms_per_clip",
+                          "local_overhead_ms_per_clip", "rerun_ms_per_clip", "files_per_clip",
+                          "local_driver_peak_mb", "ray_driver_peak_mb", "compute_ms_per_clip"},
+}
+
 
 @pytest.mark.parametrize("script", list(QUICK))
 def test_json_is_one_object_on_the_last_line(script):
@@ -24,4 +31,6 @@ def test_json_is_one_object_on_the_last_line(script):
     result = subprocess.run([sys.executable, str(REPO / "benchmarks" / script), *QUICK[script], "--json"], env=env,
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert isinstance(json.loads(result.stdout.splitlines()[-1]), dict)
+    last = json.loads(result.stdout.splitlines()[-1])
+    assert isinstance(last, dict)
+    assert KEYS.get(script, set()) <= set(last), KEYS[script] - set(last)
