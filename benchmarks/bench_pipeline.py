@@ -4,9 +4,10 @@ The corpus is `--clips` short procedural AMASS walks (holodata.demo; each a diff
 so the per-clip cost beyond the stages themselves (processes, model start-up, files, stamps, scheduling, pack
 and catalog) shows. Every measured run is a fresh child process (its peak memory is its own):
 
-- `compute`: the four stage functions (import, retarget, validate, score) called directly on every clip, one
-  after the other, in one process whose models are already built (one clip first, untimed): the compute a
-  clip needs at the stages' own rates (`compute_ms_per_clip`; CPU: `compute_cpu_ms_per_clip`).
+- `compute`: the four stage functions (import, retarget, validate, score) called directly on every clip, in
+  `--workers` processes side by side (each a share of the clips; models built and one clip done first,
+  untimed): the compute a clip needs at the stages' own rates, on as many busy cores as a run has
+  (`compute_ms_per_clip`, the processes' seconds summed; CPU: `compute_cpu_ms_per_clip`).
 - `local`: `holo run`'s pipeline with `--workers` spawned processes; `ray`: on a local Ray instance of
   `--workers` CPUs on 127.0.0.1 (its start-up included in the wall time, and reported alone as
   `ray_start_s`). Then each again with nothing to do (`rerun_ms_per_clip` for the local pool,
@@ -90,7 +91,8 @@ def _cpu_s() -> float:
 
 
 def child_compute(spec: dict) -> dict:
-    """The stage functions alone on every clip (no stamps, hashes, processes, pack or catalog)."""
+    """The stage functions alone on this child's share of the clips (no stamps, hashes, processes, pack or
+    catalog), timed once every sibling is warm too, so that the shares run side by side as a run's workers do."""
     from holodata.pipeline import ClipJob, PipelineConfig, Source, _import, _retarget, _score, _validate
 
     src = Source(**{**spec["source"], "paths": tuple(spec["source"]["paths"])})
@@ -106,10 +108,37 @@ def child_compute(spec: dict) -> dict:
         _score(robot, config, out / "score.json")
 
     one(files[0], config.out / "warm")  # imports and models built, as a long-running worker has them
+    print("ready", flush=True)
+    sys.stdin.readline()  # every sibling is warm
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    for i, path in enumerate(files):
+    for i, path in enumerate(files[spec["share"]::spec["shares"]]):
         one(path, config.out / f"{i % 2}")
     return {"wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0}
+
+
+def compute_side_by_side(workers: int, source, out: Path) -> dict:
+    """`child_compute` in `workers` processes at once; their wall and CPU seconds summed."""
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    procs = []
+    for share in range(workers):
+        spec = {"kind": "compute", "source": {"name": source.name, "paths": list(source.paths),
+                                              "dataset": source.dataset, "licence": source.licence},
+                "out": str(out / str(share)), "share": share, "shares": workers}
+        procs.append(subprocess.Popen([sys.executable, __file__, CHILD_FLAG, json.dumps(spec)], env=env, text=True,
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE))
+    for proc in procs:
+        if proc.stdout.readline().strip() != "ready":
+            raise SystemExit("bench_pipeline: a compute process failed while warming up")
+    for proc in procs:
+        proc.stdin.write("go\n")
+        proc.stdin.flush()
+    results = []
+    for proc in procs:
+        out_text, _ = proc.communicate()
+        if proc.returncode != 0:
+            raise SystemExit("bench_pipeline: a compute process failed")
+        results.append(json.loads(out_text.strip().splitlines()[-1]))
+    return {k: sum(r[k] for r in results) for k in ("wall_s", "cpu_s")}
 
 
 def child_run(spec: dict) -> dict:
@@ -154,7 +183,7 @@ def child_ray_start(spec: dict) -> dict:
     return {"seconds": seconds}
 
 
-CHILDREN = {"compute": child_compute, "run": child_run, "ray_start": child_ray_start}
+CHILDREN = {"compute": child_compute, "run": child_run, "ray_start": child_ray_start}  # what a child can be
 
 
 def in_child(kind: str, **spec) -> dict:
@@ -188,8 +217,7 @@ def main() -> None:
     n, w = args.clips, args.workers
     try:
         src = corpus(root / "in", n)
-        compute = in_child("compute", source={"name": src.name, "paths": list(src.paths), "dataset": src.dataset,
-                                              "licence": src.licence}, out=str(root / "compute"))
+        compute = compute_side_by_side(w, src, root / "compute")
         runs = {}
         for executor in ("local", "ray"):
             toml = pipeline_toml(root / f"{executor}.toml", root / executor, root / "in")
