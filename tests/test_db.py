@@ -97,6 +97,24 @@ def test_rerun_over_a_complete_database_changes_nothing(real_npz, real_db):
     assert snapshot(real_db) == before
 
 
+def test_a_database_already_up_to_date_is_confirmed_without_loading_the_robot(tmp_path):
+    # A rerun of holo run over a finished corpus packs nothing: it must not pay the robot model's load (a
+    # second or so on the driver), so a process that could not load one still confirms the database.
+    clips = [synthetic_npz(tmp_path / f"c{i}.npz", 120, i) for i in range(2)]
+    pack(clips, tmp_path / "db", validate=False, with_bodies=True)
+    child = "import sys; from holodata.pack.writer import pack; print(pack(sys.argv[2:], sys.argv[1], " \
+            "validate=False, with_bodies=True).up_to_date)"
+    env = {**os.environ, "HOLO_ROBOT_XML": str(tmp_path / "no_robot.xml"), "PYTHONPATH": str(REPO)}
+    run = subprocess.run([sys.executable, "-c", child, str(tmp_path / "db"), *map(str, clips)], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and run.stdout.strip() == "True", run.stderr
+    # Anything to pack still needs the model, and says so in one line.
+    more = synthetic_npz(tmp_path / "c9.npz", 120, 9)
+    run = subprocess.run([sys.executable, "-m", "cli.app", "pack", *map(str, clips), str(more), "--out",
+                          str(tmp_path / "db")], env=env, capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert run.returncode == 1 and "robot MJCF not found" in run.stderr, run.stderr
+
+
 def test_sampled_windows_match_the_clips_and_full_clip_fk(real_db):
     with MotionDB(real_db) as db:
         w = db.sample_windows(6, 300, np.random.default_rng(0))

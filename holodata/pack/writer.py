@@ -160,7 +160,6 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
         raise HoloError(None, f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
     checked_ang_vel(ang_vel)
     shard_bytes = parse_size(shard_size)
-    spec = spec or g1()
     db = Path(out_dir)
     if db.exists() and not db.is_dir():
         raise HoloError(db, "output exists and is not a folder")
@@ -173,7 +172,7 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
 
 
 def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str, with_bodies: bool,
-                 append: bool, validate: bool, source: str | None, spec: RobotSpec,
+                 append: bool, validate: bool, source: str | None, spec: RobotSpec | None,
                  progress: Progress, ang_vel: str) -> PackResult:
     params = {"format": PACK_FORMAT, "compression": compression, "chunks_t": CHUNK_FRAMES,
               "with_bodies": with_bodies}
@@ -217,6 +216,8 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
         _remove_unlisted(db, old)
         return _result(db, old, rejected, written=(), up_to_date=True)
 
+    # Only now: loading the robot model (a second or so) is not what a database already up to date should cost.
+    spec = spec or g1()
     lengths = _checked_lengths(inputs, old_clips, old_rejects, trusted, validate, spec, rejected, record_rejects,
                                progress)
 
