@@ -68,6 +68,10 @@ class StageKey:
         return hashlib.sha256(blob.encode()).hexdigest()
 
 
+# The stamp file's layout; a file of another version is no stamp (its stages are redone).
+STAMP_VERSION = 1
+
+
 class ClipStamps:
     """The stamp file of one item (a clip): an entry per stage, rewritten whole after each stage's output.
 
@@ -119,9 +123,6 @@ class ClipStamps:
         write_text_atomic(self.path, json.dumps({"version": STAMP_VERSION, "stages": self.entries}, sort_keys=True,
                                                 indent=1, default=str))
         return self.entries[key.stage]
-
-
-STAMP_VERSION = 1
 
 
 def _read_entries(path: Path) -> dict[str, dict]:
