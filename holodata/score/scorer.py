@@ -33,7 +33,7 @@ from holodata.core.contacts import ContactChecker
 from holodata.core.errors import HoloError
 from holodata.core.robot import RobotSpec, g1
 from holodata.formats.motion import RobotMotion, interp_frames, resample_times
-from holodata.score.dynamics import JOINT_GROUPS, InverseDynamics, Support, joint_groups
+from holodata.score.dynamics import JOINT_GROUPS, DynamicsResult, InverseDynamics, Support, joint_groups
 
 DECISIONS = ("accept", "warn", "reject")
 
@@ -254,9 +254,27 @@ def kinematic_scores(fps: float, root_pos: np.ndarray, root_quat: np.ndarray, po
 
 
 @dataclass(frozen=True)
+class Contacts:
+    """The contacts behind a pass's per-frame flags, one row per contact that counts (N rows).
+
+    frame: (N,) frame index · pos_w: (N, 3) world contact point, m · depth_m: (N,) how far the geoms
+    interpenetrate (> 0) · bodies: (N, 2) spec body indices of the two geoms' bodies (−1 for the floor) ·
+    floor: (N,) a collision geom below the floor (`RobotPass.penetration_m`), else a self-collision
+    (`RobotPass.self_collision`).
+    """
+
+    frame: np.ndarray
+    pos_w: np.ndarray
+    depth_m: np.ndarray
+    bodies: np.ndarray
+    floor: np.ndarray
+
+
+@dataclass(frozen=True)
 class RobotPass:
     """One MuJoCo pass over a clip: FK body_pos (T, B, 3) m and body_rot (T, B, 3, 3) world rotation matrices
-    in spec body order, plus the per-frame floor and self contacts below."""
+    in spec body order, plus the per-frame floor and self contacts below (and, when asked for, each contact
+    behind them)."""
 
     body_pos: np.ndarray
     body_rot: np.ndarray
@@ -264,6 +282,20 @@ class RobotPass:
     self_collision: np.ndarray  # (T,) bool
     other_contact: np.ndarray  # (T,) a non-foot geom within `floor_touch_m` of the floor
     near_floor: np.ndarray  # (T,) a non-foot geom within `near_floor_m` of the floor
+    contacts: Contacts | None = None
+
+
+@dataclass(frozen=True)
+class RobotFrames:
+    """What scoring a robot clip finds frame by frame: the MuJoCo pass (with its contacts), what touches the
+    floor, and the inverse dynamics (None when `ScoreConfig.dynamics` is off). `torque_judged`: (T, 29)
+    whether each joint torque is checked against its limit in that frame (leg torques only where the floor
+    alone can supply the wrench: `DynamicsResult.leg_torque_valid`)."""
+
+    robot: RobotPass
+    support: Support
+    dynamics: DynamicsResult | None
+    torque_judged: np.ndarray | None
 
 
 class Scorer:
@@ -280,6 +312,9 @@ class Scorer:
         # (MuJoCo honours it for the mesh geoms; the sole spheres' heights are computed directly instead.)
         m.geom_margin[self.contacts.floor] = max(self.config.near_floor_m, self.config.floor_touch_m)
         self._bodies = np.array([m.body(n).id for n in self.spec.body_names])
+        # MuJoCo body id → spec body index (−1: world, which holds the floor).
+        self._spec_body = np.full(m.nbody, -1, dtype=np.int64)
+        self._spec_body[self._bodies] = np.arange(len(self._bodies))
         foot_ids = {m.body(n).id for n in self.spec.foot_bodies}
         self._foot_geom = np.isin(m.geom_bodyid, list(foot_ids))
         # Sole points: the sphere collision geoms of each foot, (F, K) geom ids, local offsets (F, K, 3).
@@ -293,15 +328,16 @@ class Scorer:
         self.groups = joint_groups(self.spec)
         self.dynamics = InverseDynamics(self.spec, m) if self.config.dynamics else None
 
-    def robot_pass(self, qpos: np.ndarray) -> RobotPass:
-        """qpos: (T, 36) MuJoCo order → FK and contacts of every frame."""
+    def robot_pass(self, qpos: np.ndarray, contacts: bool = False) -> RobotPass:
+        """qpos: (T, 36) MuJoCo order → FK and contacts of every frame; `contacts`: also each contact behind the
+        floor and self-collision flags (`Contacts`), with its point (the viewer draws them)."""
         m, d = self.contacts.model, self.contacts.data
         T = qpos.shape[0]
         pos = np.empty((T, m.nbody, 3))
         # Rotation matrices, not quaternions: MuJoCo has them already, and numpy would pay more to convert.
         mat = np.empty((T, m.nbody, 9))
         counts = np.zeros(T, dtype=np.int64)
-        dists, geoms = [], []
+        dists, geoms, points = [], [], []
         kin, col = mujoco.mj_kinematics, mujoco.mj_collision
         # MjData's arrays are views of fixed buffers: bind them once, the per-frame Python cost is the budget.
         d_qpos, d_xpos, d_xmat = d.qpos, d.xpos, d.xmat
@@ -317,10 +353,13 @@ class Scorer:
                 c = d.contact
                 dists.append(c.dist.copy())
                 geoms.append(c.geom.copy())
+                if contacts:
+                    points.append(c.pos.copy())
         pen = np.zeros(T)
         selfc = np.zeros(T, dtype=bool)
         other = np.zeros(T, dtype=bool)
         near = np.zeros(T, dtype=bool)
+        listed = None
         if dists:
             frame = np.repeat(np.arange(T), counts)
             dist = np.concatenate(dists)
@@ -332,11 +371,20 @@ class Scorer:
             has = np.flatnonzero(counts)
             starts = np.concatenate([[0], np.cumsum(counts[has])[:-1]])
             pen[has] = np.maximum(0.0, -np.minimum.reduceat(np.where(on_floor, dist, np.inf), starts))
-            selfc[frame[~on_floor & (dist < -self.contacts.self_depth_m)]] = True
+            deep_self = ~on_floor & (dist < -self.contacts.self_depth_m)
+            selfc[frame[deep_self]] = True
             off_foot = on_floor & ~self._foot_geom[robot_geom]
             other[frame[off_foot & (dist < self.config.floor_touch_m)]] = True
             near[frame[off_foot & (dist < self.config.near_floor_m)]] = True
-        return RobotPass(pos[:, self._bodies], mat[:, self._bodies].reshape(T, -1, 3, 3), pen, selfc, other, near)
+            if contacts:
+                keep = deep_self | (on_floor & (dist < 0.0))
+                listed = Contacts(frame=frame[keep], pos_w=np.concatenate(points)[keep], depth_m=-dist[keep],
+                                  bodies=self._spec_body[m.geom_bodyid[geom[keep]]], floor=on_floor[keep])
+        if contacts and listed is None:
+            listed = Contacts(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2), np.int64),
+                              np.zeros(0, bool))
+        return RobotPass(pos[:, self._bodies], mat[:, self._bodies].reshape(T, -1, 3, 3), pen, selfc, other, near,
+                         listed)
 
     def score_motion(self, motion, file: str = "") -> ClipScore:
         """Score a `RobotMotion`, or a human motion (duck-typed on `joint_pos_w`)."""
@@ -370,15 +418,38 @@ class Scorer:
             motion = motion_from_arrays(path, arrays, self.spec).replace(bodies=None)
         return self.score_motion(motion, file=str(path))
 
+    def robot_frames(self, motion: RobotMotion, contacts: bool = False) -> RobotFrames:
+        """The per-frame findings behind a robot clip's scores (its qpos must be finite); `contacts`: with each
+        floor and self contact listed (`RobotPass.contacts`)."""
+        qpos = motion.qpos()
+        qpos[:, 3:7] = rot.quat_normalize(qpos[:, 3:7])
+        rp = self.robot_pass(qpos, contacts)
+        sup = self.support(rp)
+        if self.dynamics is None:
+            return RobotFrames(rp, sup, None, None)
+        c = self.config
+        dyn = self.dynamics.analyse(motion, rp.body_pos, rp.body_rot, sup, c.smooth_sigma_s, c.friction,
+                                    c.cop_margin_m, c.force_tol_frac)
+        judged = np.ones_like(dyn.torque_ratio, dtype=bool)
+        judged[:, self.groups["legs"]] = dyn.leg_torque_valid[:, None]
+        return RobotFrames(rp, sup, dyn, judged)
+
+    def score_frames(self, motion: RobotMotion, frames: RobotFrames, file: str = "") -> ClipScore:
+        """The verdict on a robot clip from its `robot_frames` (the same as `score_motion`, without a second
+        pass)."""
+        scores = self._robot_scores(motion, frames)
+        decision, reasons, composite = decide(scores, self.config)
+        return ClipScore(file=file, decision=decision, reasons=reasons, score=composite, scores=scores)
+
     def robot_scores(self, motion: RobotMotion) -> dict[str, float]:
         """Every score of a robot clip (the dynamics ones NaN when `config.dynamics` is off)."""
-        c, s = self.config, self.spec
-        qpos = motion.qpos()
-        if not np.isfinite(qpos).all():
+        if not np.isfinite(motion.qpos()).all():
             return _non_finite(motion.num_frames, motion.fps)
-        qpos[:, 3:7] = rot.quat_normalize(qpos[:, 3:7])
-        rp = self.robot_pass(qpos)
-        sup = self.support(rp)
+        return self._robot_scores(motion, self.robot_frames(motion))
+
+    def _robot_scores(self, motion: RobotMotion, frames: RobotFrames) -> dict[str, float]:
+        c, s = self.config, self.spec
+        rp, sup = frames.robot, frames.support
         # Skating: the foot's height is its lowest sole point, its horizontal motion the sole centre's. The
         # lowest point itself would jump between tied heel and toe spheres of a flat foot and read as sliding.
         foot = sup.sole_points_w.mean(axis=2)
@@ -404,8 +475,8 @@ class Scorer:
             "self_collision_frames": float(rp.self_collision.sum()),
             "self_collision_ratio": float(rp.self_collision.mean()),
         })
-        if self.dynamics is not None:
-            scores.update(self._dynamics_scores(motion, rp, sup))
+        if frames.dynamics is not None:
+            scores.update(self._dynamics_scores(motion, frames.dynamics, frames.torque_judged))
         else:
             scores.update(dict.fromkeys(DYNAMICS_SCORES, math.nan))
         return scores
@@ -421,15 +492,10 @@ class Scorer:
                        other_contact=rp.other_contact,
                        near_floor=rp.near_floor | (height.min(axis=(1, 2)) < c.near_floor_m))
 
-    def _dynamics_scores(self, motion, rp: RobotPass, support: Support) -> dict[str, float]:
-        c = self.config
-        dyn = self.dynamics.analyse(motion, rp.body_pos, rp.body_rot, support, c.smooth_sigma_s, c.friction,
-                                    c.cop_margin_m, c.force_tol_frac)
+    def _dynamics_scores(self, motion, dyn: DynamicsResult, judged: np.ndarray) -> dict[str, float]:
         dt = 1.0 / motion.fps
         out = {}
-        valid = np.ones_like(dyn.torque_ratio, dtype=bool)
-        valid[:, self.groups["legs"]] = dyn.leg_torque_valid[:, None]
-        ratio = np.where(valid, dyn.torque_ratio, 0.0)
+        ratio = np.where(judged, dyn.torque_ratio, 0.0)
         for group in JOINT_GROUPS:
             out[f"torque_exceed_{group}"] = float((ratio[:, self.groups[group]] > 1.0).any(axis=1).mean())
         out["torque_ratio_max"] = float(ratio.max())
