@@ -22,7 +22,7 @@ from holodata.core.robot import g1
 from holodata.formats.holonpz import read_holomotion_npz
 from holodata.formats.human import HumanMotion, resample, save_human, trim
 from holodata.ingest.importer import import_file
-from holodata.retarget.clip import drop_reference_frames, retarget, retarget_file, retarget_files
+from holodata.retarget.clip import drop_reference_frames, retarget, retarget_file, retarget_files, track_targets
 from holodata.retarget.config import CONFIG_DIR, ContactSettings, check_config, config_path_for, load_config
 from holodata.retarget.rest import align_quat
 from holodata.retarget.solver import Retargeter
@@ -370,6 +370,19 @@ def test_contacts_need_low_and_slow_feet():
     c = ContactSettings(joints=(("lfoot",), ("rfoot",)), robot=("a", "b"), pivot_forward_m=(0.0,))
     contact = detect_contacts(_walker(), c)
     assert contact[:, 0].all() and not contact[:, 1].any()
+
+
+def test_track_targets_gives_what_the_solver_tracked(tmp_path):
+    """`holo view` draws `track_targets`' targets as the ones a clip was retargeted to: they must be those."""
+    from holodata.demo import write_demo_amass
+
+    human = quiet_import(write_demo_amass(tmp_path / "walk.npz", seconds=1.0, stand_seconds=0.2))
+    result = retarget(human)
+    cfg = load_config(config_path_for(human.skeleton))
+    tracked = track_targets(human, cfg, Retargeter(cfg).rest)
+    assert tracked.human.num_frames == result.motion.num_frames and tracked.planted.bodies == result.targets.bodies
+    np.testing.assert_array_equal(tracked.planted.pos, result.targets.pos)
+    np.testing.assert_array_equal(tracked.planted.quat, result.targets.quat)
 
 
 def test_drop_reference_frames_removes_a_leading_t_pose_only():

@@ -27,6 +27,7 @@ from holodata.formats.human import HumanMotion, resample
 from holodata.formats.motion import DEFAULT_FPS, RobotMotion
 from holodata.retarget.config import RetargetConfig, check_config, config_path_for, load_config
 from holodata.retarget.report import retarget_report
+from holodata.retarget.rest import RobotRest
 from holodata.retarget.solver import Retargeter
 from holodata.retarget.targets import Targets, build_targets, plant_feet
 
@@ -91,6 +92,30 @@ def _build_retargeter(config_path: str, config_sha256: str, robot_xml: str) -> t
     return Retargeter(config, spec), ContactChecker(spec)
 
 
+@dataclass(frozen=True)
+class TrackedTargets:
+    """What the IK of a clip tracks, frame by frame at the robot's rate: `human` the clip as retargeted (its
+    leading reference frames dropped, `dropped` of them, and resampled), `scaled` its targets, `planted` them
+    with the feet planted (what the solver follows)."""
+
+    human: HumanMotion
+    dropped: int
+    scaled: Targets
+    planted: Targets
+
+
+def track_targets(human: HumanMotion, config: RetargetConfig, rest: RobotRest, fps: float = DEFAULT_FPS) \
+        -> TrackedTargets:
+    """The targets `retarget` gives its solver for `human` at `fps` (frame k of the result is frame k of the
+    retargeted clip)."""
+    human, dropped = drop_reference_frames(human)
+    resampled = resample(human, fps)
+    if resampled.num_frames < 2:
+        raise HoloError(human.metadata.get("source_file"), f"clip is shorter than one frame at {fps:g} fps")
+    scaled = build_targets(resampled, config, rest)
+    return TrackedTargets(resampled, dropped, scaled, plant_feet(scaled, resampled, config, rest))
+
+
 def retarget(human: HumanMotion, config: RetargetConfig | str | Path | None = None,
              spec: RobotSpec | None = None, retargeter: Retargeter | None = None,
              checker: ContactChecker | None = None, fps: float = DEFAULT_FPS) -> RetargetResult:
@@ -112,12 +137,8 @@ def retarget(human: HumanMotion, config: RetargetConfig | str | Path | None = No
             retargeter, checker = retargeter_for(str(path), str(spec.xml_path))
     cfg = retargeter.config
     check_config(cfg, retargeter.spec, human)
-    human, dropped = drop_reference_frames(human)
-    resampled = resample(human, fps)
-    if resampled.num_frames < 2:
-        raise HoloError(src, f"clip is shorter than one frame at {fps:g} fps")
-    scaled = build_targets(resampled, cfg, retargeter.rest)
-    planted = plant_feet(scaled, resampled, cfg, retargeter.rest)
+    tracked = track_targets(human, cfg, retargeter.rest, fps)
+    scaled, planted, dropped = tracked.scaled, tracked.planted, tracked.dropped
     qpos, stats = retargeter.solve(planted, fps)
     checker = checker or ContactChecker(retargeter.spec)
     report = retarget_report(retargeter, qpos, scaled, planted, fps, checker, stats)
