@@ -35,25 +35,36 @@ def _clip_rows(folder: Path) -> list[dict]:
     return rows
 
 
-def _decision(r: dict) -> str:
+def clip_decision(r: dict) -> str:
+    """A catalog row's decision: accept, warn or reject, or error for a clip that failed a stage."""
     return "error" if r.get("ok") is False or r.get("decision") is None else r["decision"]
 
 
-def _reasons(r: dict) -> str:
+def clip_reasons(r: dict) -> str:
+    """Why a catalog row got its decision: the error, the validation errors or the score's reasons."""
     return r.get("error") or r.get("validate_errors") or r.get("reasons") or ""
 
 
-def _robot_file(r: dict) -> str | None:
+def robot_file(r: dict) -> str | None:
     """The clip's robot motion: retargeted from a human, or converted from a robot format."""
     return r.get(f"{ARTIFACT_PREFIX}retarget") or r.get(f"{ARTIFACT_PREFIX}convert")
 
 
+def human_file(r: dict) -> str | None:
+    """The clip's human motion (HumanMotion NPZ), for clips imported from a human format."""
+    return r.get(f"{ARTIFACT_PREFIX}import")
+
+
+def worst_key(r: dict) -> tuple:
+    """A catalog row's place among the worst: failed first, then rejected, warned and accepted, each by
+    ascending score."""
+    score = r.get("score")
+    return _RANK.get(clip_decision(r), 0), score if score is not None and math.isfinite(score) else -1.0, r["clip_id"]
+
+
 def worst(rows: list[dict], n: int = WORST) -> list[dict]:
-    """The `n` worst clips: failed first, then rejected, warned and accepted, each by ascending score."""
-    def key(r):
-        score = r.get("score")
-        return _RANK.get(_decision(r), 0), score if score is not None and math.isfinite(score) else -1.0, r["clip_id"]
-    return sorted(rows, key=key)[:n]
+    """The `n` worst clips (`worst_key`)."""
+    return sorted(rows, key=worst_key)[:n]
 
 
 def sources_section(rows: list[dict]) -> Section:
@@ -63,7 +74,7 @@ def sources_section(rows: list[dict]) -> Section:
     body = table(["source", "clips", "hours", "accepted clips", "accepted hours", "accepted share"],
                  [[s.source_dataset, s.clips, round(s.hours, 4), s.accepted_clips, round(s.accepted_hours, 4),
                    f"{100 * s.accepted_share:.0f} %"] for s in summary], total_last=True)
-    counts = {d: sum(_decision(r) == d for r in rows) for d in _RANK}
+    counts = {d: sum(clip_decision(r) == d for r in rows) for d in _RANK}
     total = summary[-1]
     headline = (f"{total.clips} clips ({total.hours:.3g} h) from {len(summary) - 1} source"
                 f"{'s' if len(summary) != 2 else ''}: {total.accepted_clips} packed into the database "
@@ -92,8 +103,8 @@ def histogram_section(rows: list[dict]) -> Section:
 def worst_section(rows: list[dict]) -> Section:
     bad = worst(rows)
     body = table(["clip", "source", "decision", "score", "frames", "reasons"],
-                 [[r["clip_id"], r["source_dataset"], Mark(_decision(r), _decision(r)), r.get("score"),
-                   r.get("num_frames"), _reasons(r) or "–"] for r in bad])
+                 [[r["clip_id"], r["source_dataset"], Mark(clip_decision(r), clip_decision(r)), r.get("score"),
+                   r.get("num_frames"), clip_reasons(r) or "–"] for r in bad])
     return Section(f"Worst clips ({len(bad)} of {len(rows)})", body)
 
 
@@ -113,7 +124,7 @@ def thumbnails_section(folder: Path, rows: list[dict], clips: int, frames: int) 
     from holodata.render import offscreen
 
     title = "Frames of the worst clips"
-    chosen = [r for r in worst(rows, len(rows)) if _robot_file(r)][:clips]
+    chosen = [r for r in worst(rows, len(rows)) if robot_file(r)][:clips]
     if not chosen:
         return Section(title, note("No clip has a robot motion to draw."))
     backend, why = offscreen.choose()
@@ -121,7 +132,7 @@ def thumbnails_section(folder: Path, rows: list[dict], clips: int, frames: int) 
         return Section(title, note(f"Not rendered: {why}."))
     strips, problems = [], []
     for r in chosen:
-        path = folder / _robot_file(r)  # catalogs store paths relative to their folder (or absolute)
+        path = folder / robot_file(r)  # catalogs store paths relative to their folder (or absolute)
         try:
             motion = read_holomotion_npz(path)
             idx, images = thumbnail_frames(motion.qpos(), frames, backend)
@@ -130,7 +141,7 @@ def thumbnails_section(folder: Path, rows: list[dict], clips: int, frames: int) 
             continue
         cells = [figure(image_png(img), f"frame {i} ({i / motion.fps:.1f} s)", THUMB_WIDTH)
                  for i, img in zip(idx, images, strict=True)]
-        strips.append(f'<h3><span class="{esc(_decision(r))}">{esc(_decision(r))}</span> · {esc(r["clip_id"])} '
+        strips.append(f'<h3><span class="{esc(clip_decision(r))}">{esc(clip_decision(r))}</span> · {esc(r["clip_id"])} '
                       f"({len(motion.qpos())} frames at {motion.fps:g} fps)</h3>{grid(cells)}")
     body = "".join(strips) + "".join(note(f"Not drawn: {p}") for p in problems)
     return Section(title, body)
