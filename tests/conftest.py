@@ -52,3 +52,49 @@ def run_holo(*args, env: dict | None = None, unset: tuple[str, ...] = (), fsize:
                           preexec_fn=limit_file_size if fsize is not None else None)
 
 
+
+
+@pytest.fixture(scope="session")
+def demo_and_evals(tmp_path_factory) -> dict[str, Path]:
+    """`holo demo`'s run (the generated walk), then the kinematic and pd-replay baselines evaluated on its
+    database (with a short video of every clip): the report's and the viewer's inputs."""
+    root = tmp_path_factory.mktemp("demo_and_evals")
+    out = {"run": root / "run", "kinematic": root / "eval_kin", "pd-replay": root / "eval_pd"}
+    done = run_holo("demo", "--out", out["run"])
+    assert done.returncode == 0, done.stderr
+    for policy in ("kinematic", "pd-replay"):
+        done = run_holo("eval", "--policy", policy, "--motions", out["run"] / "db", "--out", out[policy],
+                        "--render", "all", "--video-seconds", "0.3")
+        assert done.returncode == 0, done.stderr
+    return out
+
+
+@pytest.fixture(scope="session")
+def squat(tmp_path_factory) -> Path:
+    """A HoloMotion NPZ of a standing G1 that squats and raises its arms over 50 frames."""
+    import dataclasses
+
+    import numpy as np
+
+    from holodata.core.robot import g1
+    from holodata.formats.holonpz import write_holomotion_npz
+    from tests.helpers import standing_motion
+
+    spec = g1()
+    motion = standing_motion(50)
+    dof = motion.dof_pos.copy()
+    ramp = np.linspace(0.0, 1.0, 50)
+    for name, angle in (("left_knee_joint", 1.2), ("right_knee_joint", 1.2), ("left_shoulder_roll_joint", 1.4),
+                        ("right_shoulder_roll_joint", -1.4)):
+        dof[:, spec.joint_names.index(name)] = ramp * angle
+    path = tmp_path_factory.mktemp("squat") / "squat.npz"
+    write_holomotion_npz(path, dataclasses.replace(motion, dof_pos=dof), spec)
+    return path
+
+
+@pytest.fixture(scope="session")
+def walk(demo_and_evals) -> tuple[Path, Path]:
+    """`holo demo`'s walk: its robot clip and the human clip it was retargeted from."""
+    run = demo_and_evals["run"]
+    robot = next((run / "robot").glob("*.npz"))
+    return robot, run / "human" / robot.name

@@ -11,7 +11,7 @@ REPO = Path(__file__).resolve().parents[1]
 HOLODATA = REPO / "holodata"
 # Each part of holodata may import itself and the parts before it.
 ORDER = ("core", "formats", "render", "ingest", "retarget", "validate", "score", "pack", "catalog", "pipeline",
-         "demo", "report")
+         "demo", "report", "view")
 
 
 def _part(module: str) -> str:

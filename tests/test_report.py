@@ -6,7 +6,6 @@ from __future__ import annotations
 import base64
 import html.parser
 import json
-import shutil
 import subprocess
 import tempfile
 from pathlib import Path
@@ -15,11 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from holodata.report.html import fmt
+from tests.browser import CHROMIUM, requires_chromium
 from tests.conftest import run_holo
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-requires_chromium = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (Debian: apt-get install "
-                                                                "chromium); the browser checks need it")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
@@ -56,17 +53,8 @@ def parse(text: str) -> _Page:
 
 
 @pytest.fixture(scope="module")
-def folders(tmp_path_factory) -> dict[str, Path]:
-    """`holo demo`'s run, then the kinematic and pd-replay baselines evaluated on its database (with a
-    short video of every clip)."""
-    root = tmp_path_factory.mktemp("report")
-    out = {"run": root / "run", "kinematic": root / "eval_kin", "pd-replay": root / "eval_pd"}
-    assert run_holo("demo", "--out", out["run"]).returncode == 0
-    for policy in ("kinematic", "pd-replay"):
-        done = run_holo("eval", "--policy", policy, "--motions", out["run"] / "db", "--out", out[policy],
-                        "--render", "all", "--video-seconds", "0.3")
-        assert done.returncode == 0, done.stderr
-    return out
+def folders(demo_and_evals) -> dict[str, Path]:
+    return demo_and_evals
 
 
 def report(folders: dict[str, Path], out: Path, *extra) -> str:
