@@ -233,7 +233,7 @@ class Library:
 
     def _eval_entry(self, folder: Path, r: dict, name: str, policy: str) -> ClipEntry:
         mpkpe = r.get("mpkpe_mm")
-        value = f"MPKPE {mpkpe:.0f} mm" if mpkpe is not None and math.isfinite(mpkpe) else policy
+        value = f"{mpkpe:.0f} mm" if mpkpe is not None and math.isfinite(mpkpe) else policy  # the clip's MPKPE
         return _outcome_entry(name, r.get("success"), r.get("failure_frame"), value, mpkpe,
                               lambda: self.rollout_view(folder / r["rollout"], name))
 

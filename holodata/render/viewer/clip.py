@@ -112,7 +112,7 @@ class ClipView:
 @dataclass(frozen=True)
 class ClipEntry:
     """A clip of the list: `decision` (accept / warn / reject / error, success / failure for an eval rollout, or
-    "–"), `reasons` (one line), `value` (what the list shows beside it, e.g. "0.94" or "MPKPE 38 mm"), `rank`
+    "–"), `reasons` (one line), `value` (what the list shows beside it, e.g. "0.94", or an eval's MPKPE "38 mm"), `rank`
     (its sort key, worst first) and `load` (builds its `ClipView`; a `HoloError` says why it cannot)."""
 
     name: str

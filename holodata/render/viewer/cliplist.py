@@ -1,5 +1,6 @@
 """The viewer's clip list: the clips of a database, a catalog, an eval folder or several files, sorted worst first
-(or best first, or by name), filtered by name and decision, one button per clip that loads it.
+(failed, rejected, warned, accepted, each by score; an eval's failures first, by MPKPE), best first or by name,
+filtered by name and decision, one button per clip, in its decision's colour, that loads it.
 
 At most `SHOWN` buttons are drawn at a time (a database may hold thousands of clips); the filter narrows
 the rest down.
@@ -13,6 +14,7 @@ from holodata.render.plots import short_label
 from holodata.render.viewer.clip import ClipEntry
 
 SHOWN = 30
+NAME_WIDTH = 24  # characters of a clip's name on its button (cut in the middle); the whole name is its tooltip
 SORTS = ("worst first", "best first", "name")
 ALL = "all"
 # Button colours (Mantine's) by decision; clips without one are drawn in the default colour.
@@ -32,7 +34,7 @@ def ordered(entries: Sequence[ClipEntry], sort: str, text: str, decision: str) -
 
 
 def label(entry: ClipEntry) -> str:
-    return f"{entry.decision} {entry.value} · {short_label(entry.name, 34)}"
+    return f"{entry.decision} {entry.value} · {short_label(entry.name, NAME_WIDTH)}"
 
 
 class ClipList:

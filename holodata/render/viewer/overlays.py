@@ -22,7 +22,8 @@ GROUP_COLORS = {"legs": "#1f77b4", "waist": "#2ca02c", "arms": "#d62728", "wrist
 RATIO_TOP = 2.0  # the torque plot's y range ends here; larger ratios are drawn at its edge
 # The rows of the event chart, top to bottom ("deep": below the floor by the score's counting depth or more).
 EVENT_ROWS = ("left foot", "right foot", "deep in floor", "self-collision")
-_EVENT_COLORS = ("#2a9d4a", "#7cc68f", "#e11d1d", "#ff8c00")
+_EVENT_COLORS = ("#2a9d4a", "#58b86f", "#e11d1d", "#ff8c00")
+EVENT_HALF = 0.3  # a row's wave spans its label's height ± this
 LEGEND = ("green: sole on the floor · red: below the floor · orange: self-collision · purple: joint torque at "
           f"its limit (light: ≥ {NEAR_LIMIT:g})")
 _EMPTY = np.zeros((0, 3))
@@ -131,12 +132,14 @@ class TimelinePlots:
             return
         n = len(o.penetration_m)
         x = np.arange(n) / fps
-        # Events as rows of thick segments (NaN breaks a line), the first row on top.
+        # Events as one square wave per row, high while it happens, the first row on top. (uPlot breaks a line
+        # at null only, which viser's float arrays cannot hold: a NaN is bridged.)
         flags = (o.foot_contact[:, 0], o.foot_contact[:, 1], o.penetration_m > o.deep_m, o.self_collision)
         rows = len(EVENT_ROWS)
-        events = tuple(np.where(f, float(rows - i), np.nan) for i, f in enumerate(flags))
-        series = [{"label": "t"}, *({"label": name, "stroke": color, "width": 5, "points": {"show": False}}
-                                    for name, color in zip(EVENT_ROWS, _EVENT_COLORS, strict=True))]
+        events = tuple(rows - i + np.where(f, EVENT_HALF, -EVENT_HALF) for i, f in enumerate(flags))
+        series = [{"label": "t"}, *({"label": name, "stroke": color, "width": 2, "fill": color + "40",
+                                     "fillTo": rows - i - EVENT_HALF, "points": {"show": False}}
+                                    for i, (name, color) in enumerate(zip(EVENT_ROWS, _EVENT_COLORS, strict=True)))]
         # uPlot labels split k with values[k]: splits 1..rows from the bottom row up.
         self._add(f"contacts per frame (deep: > {100 * o.deep_m:g} cm)", x, events, series, (0.5, rows + 0.5),
                   {"splits": list(range(1, rows + 1)), "values": list(EVENT_ROWS[::-1]), "size": 90})
@@ -147,9 +150,11 @@ class TimelinePlots:
                   (0.0, top), {"size": 40})
         groups = o.group_ratio()
         if groups:
-            lines = tuple(np.minimum(r, RATIO_TOP) for r in groups.values()) + (np.ones(n),)
-            series = [{"label": "t"}, *({"label": g, "stroke": GROUP_COLORS.get(g, "#555"), "width": 1.2}
-                                        for g in groups),
+            # 0 where the score does not judge a group's torques (as it counts them), not NaN: a gap is bridged.
+            lines = tuple(np.minimum(np.nan_to_num(r, nan=0.0), RATIO_TOP) for r in groups.values()) + (np.ones(n),)
+            judged = {g: bool(np.isfinite(r).all()) for g, r in groups.items()}
+            series = [{"label": "t"}, *({"label": g if judged[g] else f"{g} (0: not judged)",
+                                         "stroke": GROUP_COLORS.get(g, "#555"), "width": 1.2} for g in groups),
                       {"label": "limit", "stroke": "#888", "width": 1, "dash": [4, 4]}]
             self._add("torque / effort limit, largest per group", x, lines, series, (0.0, RATIO_TOP), {"size": 40},
                       legend=True)

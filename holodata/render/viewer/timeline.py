@@ -82,7 +82,7 @@ class Timeline:
 # The camera's default place: from the pelvis, in front of the robot, to its right and a little above; it looks
 # at a point 0.8 m to the screen's right of the pelvis, so that the robot stands left of the middle, clear of
 # the control panel on the right (the human skeleton beside it goes on the screen's left: `human.BESIDE_M`).
-CAMERA_OFFSET_M = np.array([1.8, -1.8, 0.6])
+CAMERA_OFFSET_M = np.array([2.0, -2.0, 0.7])
 LOOK_SHIFT_M = np.array([0.55, 0.55, 0.0])
 
 
