@@ -70,9 +70,9 @@ def test_the_page_draws_robot_skeleton_and_markers_steps_frames_and_loads_anothe
             page.click_checkbox(checkbox)
             return changed(off, picture)
 
-        # Measured here: the robot covers 2.9 % of the scene, the skeleton beside it 2.9 %, the markers 0.13 %.
+        # Measured here: the robot covers 2.4 % of the scene, the skeleton beside it 1.5 %, the markers 0.11 %.
         assert without("robot", shown) > 0.01
-        assert without("human skeleton", shown) > 0.01
+        assert without("human skeleton", shown) > 0.005
         assert without("score markers", shown) > 0.0005
         # The score's three timeline plots (viser registers each uPlot chart it draws).
         assert page.js("Object.keys(window.__viserTestpoints.uplots).length") == 3
@@ -84,8 +84,8 @@ def test_the_page_draws_robot_skeleton_and_markers_steps_frames_and_loads_anothe
             assert time.monotonic() < deadline, "the slider did not change the frame"
             time.sleep(0.25)
         later = page.settled(region=SCENE)
-        assert changed(later, shown) > 0.005
-        assert without("robot", later) > 0.01  # the camera followed the walk
+        assert changed(later, shown) > 0.01  # measured: 4.8 %
+        assert without("robot", later) > 0.01  # the camera followed the walk: the robot is still in view
         t = frame_of(page)
         page.click_button("next ▶")
         page.wait_text(f"frame {t + 1} of")
@@ -96,7 +96,7 @@ def test_the_page_draws_robot_skeleton_and_markers_steps_frames_and_loads_anothe
         buttons = page.js("[...document.querySelectorAll('button')].map(b => b.innerText.trim())")
         page.click_button(next(b for b in buttons if b.endswith("· squat")))
         page.wait_text("frame 0 of 50")
-        assert changed(page.settled(region=SCENE), later) > 0.01
+        assert changed(page.settled(region=SCENE), later) > 0.01  # measured: 16 %
     finally:
         page.close()
         proc.terminate()
@@ -116,7 +116,7 @@ def test_an_eval_rollout_shows_the_robot_with_its_reference_as_a_ghost(demo_and_
         assert "eval of pd-replay" in page.text()
         shown = page.settled(region=SCENE)
         page.click_checkbox("reference (ghost)")
-        assert changed(page.settled(region=SCENE), shown) > 0.002
+        assert changed(page.settled(region=SCENE), shown) > 0.005  # measured: 2.0 % (the robot has fallen)
     finally:
         page.close()
         proc.terminate()

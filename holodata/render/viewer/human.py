@@ -12,14 +12,14 @@ import numpy as np
 
 from holodata.render.viewer.clip import Skeleton, TargetLinks
 
-BONE_COLOR = (240, 150, 60)
-JOINT_COLOR = (210, 95, 10)
+BONE_COLOR = (225, 110, 20)
+JOINT_COLOR = (180, 70, 0)
 TARGET_COLOR = (200, 30, 160)
 # The skeleton drawn beside the robot: 1.06 m to the screen's left from the default camera (its right and a
 # little behind), as far from the camera as the robot, so that the two are drawn at one scale.
 BESIDE_M = np.array([-0.75, -0.75, 0.0])
-BONE_THICKNESS_M = 0.02
-JOINT_SIZE_M = 0.03
+BONE_THICKNESS_M = 0.03
+JOINT_SIZE_M = 0.04
 _EMPTY = np.zeros((0, 2, 3))
 
 
