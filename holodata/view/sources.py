@@ -27,6 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from holodata.catalog.clips import read_catalog
+from holodata.core import rotations as rot
 from holodata.core.errors import HoloError
 from holodata.core.npzio import load_npz, read_json_array
 from holodata.core.robot import RobotSpec
@@ -248,8 +249,7 @@ def _outcome_entry(name: str, success: bool | None, failure: int | None, value: 
 
 
 def _qpos(motion: RobotMotion):
-    from holodata.core import rotations as rot
-
+    """The clip's qpos (T, 36) with unit root quaternions, as MuJoCo poses it."""
     q = motion.qpos()
     q[:, 3:7] = rot.quat_normalize(q[:, 3:7])
     return q
