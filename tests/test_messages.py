@@ -74,7 +74,10 @@ def test_ctrl_c_stops_the_workers_and_says_what_is_kept(tmp_path):
     clips = [write_demo_amass(tmp_path / f"{name}.npz") for name in ("a", "b")]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen([sys.executable, "-m", "cli.app", "retarget", *map(str, clips), "--out",
-                             str(tmp_path / "out"), "--workers", "2"], env=env, stderr=subprocess.PIPE, text=True)
+                             str(tmp_path / "out"), "--workers", "2"], env=env, stderr=subprocess.PIPE, text=True,
+                            # As at a terminal: a child started with SIGINT ignored (inherited from a test
+                            # runner whose SIGINT something set to SIG_IGN) never gets KeyboardInterrupt.
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         # The template-skeleton warning comes from a worker that has started its clip (several seconds of IK).
         while not (line := proc.stderr.readline()).startswith("warning:"):
