@@ -186,13 +186,23 @@ def child_ray_start(spec: dict) -> dict:
 CHILDREN = {"compute": child_compute, "run": child_run, "ray_start": child_ray_start}  # what a child can be
 
 
-def in_child(kind: str, **spec) -> dict:
+# Ray gives a node 30 s to start; on a machine busy with other work it may need longer. Such a run failed
+# before any clip, so it is simply started again.
+RAY_START_TIMEOUT = "timed out during startup"
+
+
+def in_child(kind: str, tries: int = 3, **spec) -> dict:
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
-    proc = subprocess.run([sys.executable, __file__, CHILD_FLAG, json.dumps({"kind": kind, **spec})], env=env,
-                          capture_output=True, text=True)
+    for _ in range(tries):
+        proc = subprocess.run([sys.executable, __file__, CHILD_FLAG, json.dumps({"kind": kind, **spec})], env=env,
+                              capture_output=True, text=True)
+        if proc.returncode == 0 or RAY_START_TIMEOUT not in proc.stderr:
+            break
     if proc.returncode != 0:
         raise SystemExit(f"bench_pipeline: the {kind} run failed:\n{proc.stderr[-3000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(f"bench_pipeline: {kind} {json.dumps(spec)[:120]}: {json.dumps(result)}", file=sys.stderr, flush=True)
+    return result
 
 
 def pipeline_toml(path: Path, out: Path, inputs: Path) -> Path:
