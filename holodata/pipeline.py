@@ -324,7 +324,8 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
         from holodata.pack.writer import pack
 
         result = pack([config.out / "robot" / f"{c}.npz" for c in packable], db, shard_size=config.shard_size,
-                      compression=config.compression, with_bodies=config.with_bodies, validate=False)
+                      compression=config.compression, with_bodies=config.with_bodies, validate=False,
+                      checked=True)  # each passed the validate stage, which reads it as pack's check does
         for rej in result.rejected:
             not_packed[Path(rej.file).stem] = rej.reason
         where = {s["file"]: (str(db / s["file"]), s["sha256"]) for s in result.shards}  # one pair per shard

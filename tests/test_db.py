@@ -115,6 +115,16 @@ def test_a_database_already_up_to_date_is_confirmed_without_loading_the_robot(tm
     assert run.returncode == 1 and "robot MJCF not found" in run.stderr, run.stderr
 
 
+def test_inputs_the_caller_checked_pack_to_the_same_bytes_without_a_second_read(tmp_path):
+    clips = [synthetic_npz(tmp_path / f"c{i}.npz", 150 + 10 * i, i) for i in range(3)]
+    for checked in (False, True):
+        pack(clips, tmp_path / f"db{checked}", validate=False, with_bodies=True, checked=checked)
+    def files(db: Path) -> dict[str, bytes]:
+        return {name: data for name, (data, _) in snapshot(db).items()}
+
+    assert files(tmp_path / "dbTrue") == files(tmp_path / "dbFalse")
+
+
 def test_sampled_windows_match_the_clips_and_full_clip_fk(real_db):
     with MotionDB(real_db) as db:
         w = db.sample_windows(6, 300, np.random.default_rng(0))

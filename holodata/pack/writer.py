@@ -144,7 +144,7 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
          shard_size: int | str = DEFAULT_SHARD_BYTES, compression: str = "lzf", with_bodies: bool = False,
          append: bool = False, validate: bool = True, source: str | None = None,
          spec: RobotSpec | None = None, progress: Progress | None = None,
-         ang_vel: str = DEFAULT_ANG_VEL) -> PackResult:
+         ang_vel: str = DEFAULT_ANG_VEL, checked: bool = False) -> PackResult:
     """Pack HoloMotion NPZ clips into the database folder `out_dir` (created if needed).
 
     Without `append` the database ends up holding exactly the accepted inputs; with it, the inputs not yet
@@ -154,7 +154,9 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     called as clips are checked ("check") and written ("write"). Shard size counts the uncompressed bytes
     of the stored arrays, as HoloMotion's packer does. With bodies, the stored angular velocities follow
     convention `ang_vel` (a clip whose metadata names another, or none, gets them derived again from its
-    body quaternions).
+    body quaternions). `checked` (without `validate`): the caller has read every input through
+    `read_holomotion_npz` already (holo run's validate stage has), so none is read a second time to check its
+    schema, which costs a whole read of each clip on the one process that packs.
     """
     if compression not in COMPRESSIONS:
         raise HoloError(None, f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
@@ -168,12 +170,12 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     make_dir(db)
     with _lock(db):
         return _pack_locked([Path(p) for p in npz_paths], db, shard_bytes, compression, with_bodies, append,
-                            validate, source, spec, progress or (lambda *a: None), ang_vel)
+                            validate, source, spec, progress or (lambda *a: None), ang_vel, checked)
 
 
 def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str, with_bodies: bool,
                  append: bool, validate: bool, source: str | None, spec: RobotSpec | None,
-                 progress: Progress, ang_vel: str) -> PackResult:
+                 progress: Progress, ang_vel: str, checked: bool) -> PackResult:
     params = {"format": PACK_FORMAT, "compression": compression, "chunks_t": CHUNK_FRAMES,
               "with_bodies": with_bodies}
     if with_bodies:
@@ -219,7 +221,7 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
     # Only now: loading the robot model (a second or so) is not what a database already up to date should cost.
     spec = spec or g1()
     lengths = _checked_lengths(inputs, old_clips, old_rejects, trusted, validate, spec, rejected, record_rejects,
-                               progress)
+                               progress, checked)
 
     new_keys = sorted(k for k in lengths if k not in kept)
     if not new_keys and not kept:
@@ -266,7 +268,7 @@ def _check_appendable(db: Path, old_holo: dict | None, params: dict, damaged: li
 
 def _checked_lengths(inputs: dict[str, _Input], old_clips: dict, old_rejects: dict, trusted: bool, validate: bool,
                      spec: RobotSpec, rejected: dict[str, Rejected], record_rejects: dict,
-                     progress: Progress) -> dict[str, int]:
+                     progress: Progress, checked: bool = False) -> dict[str, int]:
     """Frames per accepted clip. A clip packed (`trusted`) or rejected before with the same bytes keeps that
     verdict; the others are checked now, and their rejections are added to `rejected` and `record_rejects`."""
     lengths: dict[str, int] = {}
@@ -285,7 +287,7 @@ def _checked_lengths(inputs: dict[str, _Input], old_clips: dict, old_rejects: di
 
         validator = Validator(spec)
     for n, inp in enumerate(todo):
-        reason = _check(inp.path, validator, spec)
+        reason = None if checked and validator is None else _check(inp.path, validator, spec)
         if reason is None:
             lengths[inp.motion_key] = _num_frames(inp.path)
             record_rejects.pop(inp.motion_key, None)
