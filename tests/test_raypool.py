@@ -18,7 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from holodata.core.raypool import RayPool, connect
+from holodata.core.raypool import MIN_IN_FLIGHT, RayPool, connect
 from holodata.core.workers import per_process
 from holodata.demo import write_demo_amass
 from holodata.pipeline import load_pipeline, run_pipeline
@@ -101,6 +101,28 @@ def test_ray_workers_build_their_per_process_state_once_not_once_per_item():
     pids = {pid for pid, _ in got.values()}
     builds = {pair for pair in got.values()}
     assert len(builds) == len(pids) <= 3  # one build per worker process, a few workers for 30 items
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_tasks_are_submitted_as_earlier_ones_finish_a_bounded_number_in_flight():
+    # What the driver holds (and looks at in every poll) stays at the window, not at every clip of a corpus.
+    in_flight, got = [], {}
+    connect(None, 1)
+    core = ray._private.worker.global_worker.core_worker
+    try:
+        def done(i, outcome) -> None:
+            got[i] = outcome
+            in_flight.append(len(core.get_all_reference_counts()))
+
+        RayPool(num_cpus=1, max_in_flight=3).map(_square, list(range(40)), done)
+        assert RayPool(num_cpus=1).in_flight_limit(ray) == MIN_IN_FLIGHT  # one CPU: the floor
+    finally:
+        ray.shutdown()
+    assert got == {i: (i * i, None) for i in range(40)}
+    assert max(in_flight) <= 3 + 1, in_flight  # the window and the function's own ref
 
 
 def _count_then_fail(log: str) -> None:

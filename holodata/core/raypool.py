@@ -10,6 +10,8 @@ One Ray task per item, running the same `fn` the local pool runs (so the same st
   Ray retries it (`max_retries`) elsewhere.
 - Per-process state is built through `per_process`, as in the local pool: a Ray worker process runs many
   tasks, so a model is built once per worker, not once per item.
+- Items are submitted as earlier ones finish, a bounded number in flight (`RayPool.in_flight_limit`), so that
+  the driver's memory and each of its polls do not grow with the corpus.
 - An interrupt (Ctrl-C) cancels every outstanding task before it propagates.
 - Outputs go to a folder every node must see (`shared`): before any item runs, each node reads a probe file
   this process wrote there and writes one back; a node that cannot refuses the run with one line.
@@ -17,6 +19,7 @@ One Ray task per item, running the same `fn` the local pool runs (so the same st
 
 from __future__ import annotations
 
+import itertools
 import secrets
 import shutil
 from collections.abc import Callable, Sequence
@@ -30,6 +33,11 @@ from holodata.core.workers import Outcome, R, T, _call, per_process
 INSTALL_HINT = "the ray executor needs Ray: pip install 'holo[ray]'"
 # How long the driver waits for completions before looking again (s); Ctrl-C is seen at least this often.
 _POLL_S = 0.2
+# Tasks in flight per cluster CPU: enough that no CPU waits for the driver's next submission between two polls
+# (a clip takes 0.1 s and more), few enough that a corpus of millions of clips is never all submitted at once
+# (each task held by the driver and the scheduler, and every poll looking at every one in flight).
+IN_FLIGHT_PER_CPU = 4
+MIN_IN_FLIGHT = 16
 
 
 def require_ray():
@@ -56,13 +64,23 @@ def _task(fn: Callable[[T], R], initializer: Callable[[], object] | None, item: 
 class RayPool:
     """Items as Ray tasks. address: None (a local instance of `num_cpus` CPUs on 127.0.0.1), "auto" or
     "ray://host:port" (a running cluster). max_retries: re-runs of a task whose worker or node died.
-    shared: the folder the items write to, which every node must see (checked first), or None."""
+    shared: the folder the items write to, which every node must see (checked first), or None.
+    max_in_flight: tasks submitted and not yet collected at any time (default: `in_flight_limit`)."""
 
     address: str | None = None
     num_cpus: int = 2
     initializer: Callable[[], object] | None = None
     max_retries: int = 3
     shared: Path | None = None
+    max_in_flight: int | None = None
+
+    def in_flight_limit(self, ray) -> int:
+        """Tasks submitted and not yet collected, at most: `max_in_flight`, else `IN_FLIGHT_PER_CPU` per CPU the
+        cluster has now (it may grow or shrink), at least `MIN_IN_FLIGHT`."""
+        if self.max_in_flight is not None:
+            return max(1, self.max_in_flight)
+        cpus = ray.cluster_resources().get("CPU", self.num_cpus)
+        return max(MIN_IN_FLIGHT, int(IN_FLIGHT_PER_CPU * cpus))
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], done: Callable[[int, Outcome], None]) -> None:
         if not items:
@@ -74,19 +92,28 @@ class RayPool:
                 check_shared(Path(self.shared))
             task = ray.remote(_task).options(max_retries=self.max_retries, retry_exceptions=False)
             fn_ref = ray.put(fn)  # sent once, not with every item
-            index = {task.remote(fn_ref, self.initializer, item): i for i, item in enumerate(items)}
-            pending = list(index)
+            todo = iter(enumerate(items))
+            index: dict = {}  # in flight: ref → item index
+
+            def top_up() -> None:
+                room = self.in_flight_limit(ray) - len(index)
+                for i, item in itertools.islice(todo, max(0, room)):
+                    index[task.remote(fn_ref, self.initializer, item)] = i
+
             try:
-                while pending:
-                    ready, pending = ray.wait(pending, num_returns=len(pending), timeout=_POLL_S)
+                top_up()
+                while index:
+                    ready, _ = ray.wait(list(index), num_returns=len(index), timeout=_POLL_S)
                     for ref in ready:
+                        i = index.pop(ref)
                         try:
                             outcome = ray.get(ref)
                         except Exception as e:  # retries used up (worker or node lost): this item only
                             outcome = None, error_line(e)
-                        done(index[ref], outcome)
+                        done(i, outcome)
+                    top_up()
             except BaseException:
-                for ref in pending:
+                for ref in index:
                     ray.cancel(ref, force=True)
                 raise
         finally:
