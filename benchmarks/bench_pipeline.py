@@ -17,12 +17,18 @@ Per clip: overhead_ms_per_clip (Ray) and local_overhead_ms_per_clip = (wall × w
 worker-seconds a clip costs beyond its compute; on a machine shared with other work the workers do not get
 whole cores, which inflates it (the load average is reported), so the CPU form is given too:
 *_cpu_overhead_ms_per_clip = (CPU seconds of the driver and every process it started − compute CPU) / clips.
-assembly_ms_per_clip: the driver's time after the last clip finished (pack and catalog), per clip: serial work
-that more nodes do not shorten. driver_peak_mb: the driver process's peak resident memory (ru_maxrss),
-driver_base_mb: its resident memory before the run (imports done). files_per_clip: files under the run folder
-outside the database and the catalog, per clip; manifest_bytes_per_clip: the database manifest's size per clip.
+assembly_ms_per_clip: the time after the last clip finished (pack and catalog), per clip: the shards are written by
+the workers in parallel, the rest (manifest, catalog) by the driver alone. driver_peak_mb: the driver process's peak
+resident memory (ru_maxrss), driver_base_mb: its resident memory before the run (imports done). files_per_clip:
+files under the run folder outside the database and the catalog, per clip; manifest_bytes_per_clip: the database
+manifest's size per clip; shards: the database's shard files (`--shard-size`, 16 MB by default, so that the corpus
+has a dozen).
 
-Usage: python benchmarks/bench_pipeline.py [--clips N] [--workers N] [--json]
+`--rounds N` measures each of these N times, alternating (compute, runs, compute, runs, ...), and keeps the fastest
+of each: on a machine shared with other virtual machines the speed of the same work drifts by 20 % over minutes,
+which a single difference of two long runs (the overhead) cannot absorb.
+
+Usage: python benchmarks/bench_pipeline.py [--clips N] [--workers N] [--rounds N] [--shard-size SIZE] [--json]
 """
 
 from __future__ import annotations
@@ -41,6 +47,9 @@ from dataclasses import replace
 from pathlib import Path
 
 CHILD_FLAG = "--child"
+# A corpus at scale fills thousands of 1 GB shards, which the workers write in parallel; 2,000 short clips fill
+# one, which would hide that. Shards of 16 MB give the benchmark's corpus a dozen.
+BENCH_SHARD_SIZE = "16MB"
 
 
 def corpus(folder: Path, clips: int):
@@ -205,9 +214,9 @@ def in_child(kind: str, tries: int = 3, **spec) -> dict:
     return result
 
 
-def pipeline_toml(path: Path, out: Path, inputs: Path) -> Path:
-    path.write_text(f'out = "{out}"\n[[sources]]\nname = "walk"\ndataset = "Procedural"\n'
-                    f'licence = "generated (public domain)"\npaths = ["{inputs}"]\n')
+def pipeline_toml(path: Path, out: Path, inputs: Path, shard_size: str) -> Path:
+    path.write_text(f'out = "{out}"\nshard_size = "{shard_size}"\n[[sources]]\nname = "walk"\n'
+                    f'dataset = "Procedural"\nlicence = "generated (public domain)"\npaths = ["{inputs}"]\n')
     return path
 
 
@@ -220,6 +229,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--clips", type=int, default=200)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=1, help="measure everything this many times, alternating, and "
+                    "keep the fastest of each (default: %(default)s)")
+    ap.add_argument("--shard-size", default=BENCH_SHARD_SIZE, help="the database's shard size (default: %(default)s)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
@@ -227,15 +239,20 @@ def main() -> None:
     n, w = args.clips, args.workers
     try:
         src = corpus(root / "in", n)
-        compute = compute_side_by_side(w, src, root / "compute")
-        runs = {}
-        for executor in ("local", "ray"):
-            toml = pipeline_toml(root / f"{executor}.toml", root / executor, root / "in")
-            runs[executor] = in_child("run", toml=str(toml), executor=executor, workers=w)
-            runs[f"{executor}_rerun"] = in_child("run", toml=str(toml), executor=executor, workers=w)
-            if runs[f"{executor}_rerun"]["ran"]:
-                raise SystemExit(f"bench_pipeline: the {executor} rerun redid {runs[f'{executor}_rerun']['ran']} "
-                                 "clips")
+        rounds = []
+        for _ in range(args.rounds):
+            round_runs = {"compute": compute_side_by_side(w, src, root / "compute")}
+            for executor in ("local", "ray"):
+                shutil.rmtree(root / executor, ignore_errors=True)
+                toml = pipeline_toml(root / f"{executor}.toml", root / executor, root / "in", args.shard_size)
+                round_runs[executor] = in_child("run", toml=str(toml), executor=executor, workers=w)
+                rerun = round_runs[f"{executor}_rerun"] = in_child("run", toml=str(toml), executor=executor, workers=w)
+                if rerun["ran"]:
+                    raise SystemExit(f"bench_pipeline: the {executor} rerun redid {rerun['ran']} clips")
+            rounds.append(round_runs)
+        # The fastest of each: on a shared machine a run is only ever slowed by the others.
+        runs = {name: min((r[name] for r in rounds), key=lambda m: m["wall_s"]) for name in rounds[0]}
+        compute = runs.pop("compute")
         import pyarrow.parquet as pq
 
         run = root / "local"
@@ -251,6 +268,7 @@ def main() -> None:
 
         result = {
             "clips": n,
+            "rounds": args.rounds,
             "frames": frames,
             "workers": w,
             "local_clips_per_s": n / runs["local"]["wall_s"],
@@ -279,6 +297,7 @@ def main() -> None:
             "ray_driver_peak_mb": runs["ray"]["driver_peak_mb"],
             "local_rerun_driver_peak_mb": runs["local_rerun"]["driver_peak_mb"],
             "files_per_clip": files / n,
+            "shards": len(list((run / "db" / "shards").glob("*.h5"))),
             "manifest_bytes_per_clip": (run / "db" / "manifest.json").stat().st_size / n,
             "catalog_bytes_per_clip": (run / "catalog.parquet").stat().st_size / n,
             "wall_s": {"compute": compute["wall_s"], **{k: v["wall_s"] for k, v in runs.items()}},

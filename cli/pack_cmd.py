@@ -32,6 +32,8 @@ def pack_command(
     source: str = typer.Option(None, "--source", help="Set each clip's source_dataset (e.g. amass), used "
                                "by the sampler's source mix and the catalog."),
     robot_xml: str = typer.Option(None, "--robot-xml", help="G1 MJCF instead of mujoco-menagerie's."),
+    workers: int = typer.Option(1, "--workers", "-j", help="Processes writing shards in parallel (each holds "
+                                "the shard it builds in memory: about twice its compressed size)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
     """Pack clips into DB_DIR/shards/holomotion_NNN.h5 + DB_DIR/manifest.json in HoloMotion's HDF5 layout.
@@ -44,6 +46,8 @@ def pack_command(
       holo pack out/clips --out out/db
 
       holo pack new_clips/ --out out/db --append --source lafan1
+
+      holo pack corpus/robot --out out/db --workers 8
     """
     try:
         spec = g1(robot_xml)
@@ -58,7 +62,7 @@ def pack_command(
 
             result = pack(files, out, shard_size=shard_size, compression=compression, with_bodies=with_bodies,
                           append=append, validate=not no_validate, source=source, spec=spec, progress=report,
-                          ang_vel=ang_vel)
+                          ang_vel=ang_vel, workers=workers)
     except HoloError as e:
         fail(e)
     if json_out:

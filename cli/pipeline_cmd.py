@@ -118,18 +118,27 @@ def _summary_dict(s: RunSummary) -> dict:
     }
 
 
+# A run of more clips than this lists only the clips left out of the database, at most this many: the catalog
+# has a row for every clip.
+TABLE_ROWS = 50
+
+
 def _print_summary(s: RunSummary) -> None:
-    table = Table(title="holo run")
+    packed = set(s.packed)
+    rows = s.outcomes if len(s.outcomes) <= TABLE_ROWS else [o for o in s.outcomes if o.clip_id not in packed]
+    title = "holo run" if rows is s.outcomes else f"holo run: {len(rows)} of {len(s.outcomes)} clips left out"
+    table = Table(title=title + (f" (the first {TABLE_ROWS})" if len(rows) > TABLE_ROWS else ""))
     for col in ("clip", "source", "stages run", "result"):
         table.add_column(col)
-    for o in s.outcomes:
-        result = ("[green]packed" if o.clip_id in s.packed else
+    for o in rows[:TABLE_ROWS]:
+        result = ("[green]packed" if o.clip_id in packed else
                   f"[yellow]{escape(s.not_packed.get(o.clip_id, ''))}" if o.ok else f"[red]{escape(o.error)}")
         table.add_row(o.clip_id, o.source, ", ".join(o.stages_run) or "(cached)", result)
-    stdout.print(table)
-    packed = f"{len(s.packed)} packed into {s.db}" if s.db else "nothing packed (no database written)"
+    if rows:
+        stdout.print(table)
+    into = f"{len(packed)} packed into {s.db}" if s.db else "nothing packed (no database written)"
     counts = s.counts
-    console.print(f"{packed}, {counts.failed} failed, {counts.fresh} of {counts.done} clips fresh (nothing to do); "
+    console.print(f"{into}, {counts.failed} failed, {counts.fresh} of {counts.done} clips fresh (nothing to do); "
                   f"catalog: {s.catalog}", highlight=False)
 
 

@@ -7,6 +7,11 @@ in worker processes (`executor = "local"`) or as Ray tasks (`executor = "ray"`, 
 same stage functions and stamps; the database and the catalog are built at the end from the stamped artifacts, so a
 run killed at any point (even `kill -9`) is finished by running it again, with the same result.
 
+At corpus scale the driver (this process) must not become the bottleneck nor hold the corpus: each clip's
+worker also reads its reports and says whether the clip is packed, its frame count and its NPZ's sha256 (known
+from its stamps), so the driver reads no clip file; the database's shards are written by the same workers in
+parallel; the catalog is written in batches of rows.
+
 Layout of a run folder:
 
     human/<clip>.npz           canonical human motion (human sources only)
@@ -19,19 +24,24 @@ Layout of a run folder:
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from holodata.core.config import dataclass_from_dict, read_toml
 from holodata.core.errors import HoloError, error_line
 from holodata.core.files import sha256_file, write_text_atomic
 from holodata.core.inputs import expand_inputs
 from holodata.core.stamps import ClipStamps, StageKey, code_version
-from holodata.core.workers import Executor, per_process, run_jobs
+from holodata.core.workers import per_process, run_jobs
+
+if TYPE_CHECKING:
+    from holodata.core.raypool import RayPool
 
 ROBOT_SUFFIXES = (".csv", ".pkl")
 HUMAN_SUFFIXES = (".bvh",)
@@ -117,8 +127,11 @@ class ClipJob:
     path: Path
 
 
-@dataclass
+@dataclass(slots=True)
 class ClipOutcome:
+    """One clip's run. not_packed: why the clip stays out of the database (None: it goes in); robot_sha256 and
+    frames: its HoloMotion NPZ's, for the pack."""
+
     clip_id: str
     source: str
     file: str
@@ -126,6 +139,9 @@ class ClipOutcome:
     error: str | None = None
     stages_run: list[str] = field(default_factory=list)
     artifacts: dict[str, str] = field(default_factory=dict)
+    not_packed: str | None = None
+    robot_sha256: str | None = None
+    frames: int | None = None
 
 
 def collect_jobs(config: PipelineConfig) -> list[ClipJob]:
@@ -177,7 +193,8 @@ def run_clip(job: ClipJob, config: PipelineConfig) -> ClipOutcome:
     out = config.out
     outcome = ClipOutcome(job.clip_id, job.source.dataset_name, str(job.path))
     try:
-        stage = functools.partial(_stage, outcome=outcome, stamps=stamps_of(config, job.clip_id))
+        stamps = stamps_of(config, job.clip_id)
+        stage = functools.partial(_stage, outcome=outcome, stamps=stamps)
         robot_npz = out / "robot" / f"{job.clip_id}.npz"
         if clip_kind(job.path) == "human":
             human_npz = stage("import", out / "human" / f"{job.clip_id}.npz",
@@ -193,9 +210,23 @@ def run_clip(job: ClipJob, config: PipelineConfig) -> ClipOutcome:
               [robot_npz], lambda p: _validate(robot_npz, config, p))
         stage("score", out / "reports" / f"{job.clip_id}.score.json", {"config": _file_digest(config.score_config)},
               [robot_npz], lambda p: _score(robot_npz, config, p))
+        report = json.loads(Path(outcome.artifacts["validate"]).read_text())
+        outcome.not_packed = _not_packed(report, json.loads(Path(outcome.artifacts["score"]).read_text()), config)
+        outcome.robot_sha256 = stamps.sha256(robot_npz)
+        outcome.frames = int(report["metrics"]["frames"]) if outcome.not_packed is None else None
     except Exception as e:  # one bad clip must not stop the corpus
         outcome.ok, outcome.error = False, error_line(e)
+        outcome.not_packed = f"failed: {outcome.error}"
     return outcome
+
+
+def _not_packed(report: dict, score: dict, config: PipelineConfig) -> str | None:
+    """Why a clip with these validate and score reports stays out of the database, or None."""
+    if not report["ok"]:
+        return "invalid: " + "; ".join(report["errors"])
+    if score["decision"] not in config.pack_decisions:
+        return f"{score['decision']}: " + "; ".join(score["reasons"])
+    return None
 
 
 def _import(job: ClipJob, config: PipelineConfig, out: Path) -> None:
@@ -312,31 +343,41 @@ def run_pipeline(config: PipelineConfig, on_clip: Callable[[ClipOutcome], None] 
     def outcome(i: int, result: ClipOutcome | None, error: str | None) -> ClipOutcome:
         # run_clip records its own failures; an error here is a worker that died (e.g. killed for memory).
         job = jobs[i]
-        return result or ClipOutcome(job.clip_id, job.source.dataset_name, str(job.path), ok=False, error=error)
+        return result or ClipOutcome(job.clip_id, job.source.dataset_name, str(job.path), ok=False, error=error,
+                                     not_packed=f"failed: {error}")
 
-    done = run_jobs(functools.partial(run_clip, config=config), jobs, workers,
-                    on_done=None if on_clip is None else lambda i, r, e: on_clip(outcome(i, r, e)))
-    outcomes = [outcome(i, r, e) for i, (r, e) in enumerate(done)]
-    packable, not_packed = _packable(outcomes, config)
-    db = config.out / "db"
-    shards: dict[str, tuple[str, str]] = {}
-    if packable:
-        from holodata.pack.writer import pack
+    with _session(workers):
+        done = run_jobs(functools.partial(run_clip, config=config), jobs, workers,
+                        on_done=None if on_clip is None else lambda i, r, e: on_clip(outcome(i, r, e)))
+        outcomes = [outcome(i, r, e) for i, (r, e) in enumerate(done)]
+        not_packed = {o.clip_id: o.not_packed for o in outcomes if o.not_packed is not None}
+        packable = [o for o in outcomes if o.not_packed is None]
+        db = config.out / "db"
+        shards: dict[str, tuple[str, str]] = {}
+        if packable:
+            from holodata.pack.writer import KnownInput, pack
 
-        result = pack([config.out / "robot" / f"{c}.npz" for c in packable], db, shard_size=config.shard_size,
-                      compression=config.compression, with_bodies=config.with_bodies, validate=False,
-                      checked=True)  # each passed the validate stage, which reads it as pack's check does
-        for rej in result.rejected:
-            not_packed[Path(rej.file).stem] = rej.reason
-        where = {s["file"]: (str(db / s["file"]), s["sha256"]) for s in result.shards}  # one pair per shard
-        shards = {c.motion_key: where[c.shard_file] for c in result.clips}
+            robot = config.out / "robot"
+            result = pack([robot / f"{o.clip_id}.npz" for o in packable], db, shard_size=config.shard_size,
+                          compression=config.compression, with_bodies=config.with_bodies, validate=False,
+                          known={robot / f"{o.clip_id}.npz": KnownInput(o.robot_sha256, o.frames) for o in packable},
+                          workers=workers)
+            for rej in result.rejected:
+                not_packed[Path(rej.file).stem] = rej.reason
+            where = {s["file"]: (str(db / s["file"]), s["sha256"]) for s in result.shards}  # one pair per shard
+            shards = {c.motion_key: where[c.shard_file] for c in result.clips}
     catalog = config.out / "catalog.parquet"
     write_run_catalog(outcomes, jobs, config, shards, catalog)
-    packed = [c for c in packable if c not in not_packed]
+    packed = [o.clip_id for o in packable if o.clip_id not in not_packed]
     return RunSummary(outcomes, packed, not_packed, db if packed else None, catalog)
 
 
-def _executor(config: PipelineConfig) -> int | Executor:
+def _session(workers: int | RayPool) -> contextlib.AbstractContextManager:
+    """One Ray connection for all of a run's batches (clips, then shards), where the executor is Ray."""
+    return contextlib.nullcontext() if isinstance(workers, int) else workers.session()
+
+
+def _executor(config: PipelineConfig) -> int | RayPool:
     """The local worker count, or a `RayPool` (whose absence of Ray fails the run here, before any work)."""
     if config.executor == "local":
         return config.workers
@@ -344,23 +385,6 @@ def _executor(config: PipelineConfig) -> int | Executor:
 
     require_ray()
     return RayPool(config.address, num_cpus=config.workers, shared=config.out)
-
-
-def _packable(outcomes: list[ClipOutcome], config: PipelineConfig) -> tuple[list[str], dict[str, str]]:
-    keep, why = [], {}
-    for o in outcomes:
-        if not o.ok:
-            why[o.clip_id] = f"failed: {o.error}"
-            continue
-        report = json.loads(Path(o.artifacts["validate"]).read_text())
-        score = json.loads(Path(o.artifacts["score"]).read_text())
-        if not report["ok"]:
-            why[o.clip_id] = "invalid: " + "; ".join(report["errors"])
-        elif score["decision"] not in config.pack_decisions:
-            why[o.clip_id] = f"{score['decision']}: " + "; ".join(score["reasons"])
-        else:
-            keep.append(o.clip_id)
-    return keep, why
 
 
 def write_run_catalog(outcomes: Iterable[ClipOutcome], jobs: list[ClipJob], config: PipelineConfig,

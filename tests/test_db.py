@@ -20,13 +20,14 @@ from cli.app import app
 from holodata.catalog.clips import verify_database
 from holodata.core import rotations as rot
 from holodata.core.errors import HoloError
+from holodata.core.files import sha256_file
 from holodata.core.npzio import load_npz
 from holodata.core.robot import g1
 from holodata.formats.holonpz import write_holomotion_npz
 from holodata.formats.motion import compute_body_states
 from holodata.ingest.convert import convert_file
 from holodata.pack.motiondb import MotionDB, read_manifest
-from holodata.pack.writer import pack, parse_size
+from holodata.pack.writer import KnownInput, pack, parse_size
 from tests.conftest import SHARED_DATA, requires_shared
 from tests.helpers import holomotion_db, synthetic_npz
 
@@ -115,14 +116,29 @@ def test_a_database_already_up_to_date_is_confirmed_without_loading_the_robot(tm
     assert run.returncode == 1 and "robot MJCF not found" in run.stderr, run.stderr
 
 
-def test_inputs_the_caller_checked_pack_to_the_same_bytes_without_a_second_read(tmp_path):
-    clips = [synthetic_npz(tmp_path / f"c{i}.npz", 150 + 10 * i, i) for i in range(3)]
-    for checked in (False, True):
-        pack(clips, tmp_path / f"db{checked}", validate=False, with_bodies=True, checked=checked)
+def test_shards_written_in_parallel_from_inputs_the_caller_knows_are_the_same_bytes(tmp_path):
+    clips = [synthetic_npz(tmp_path / f"c{i}.npz", 150 + 10 * i, i) for i in range(4)]
+    known = {c: KnownInput(sha256_file(c), 150 + 10 * i) for i, c in enumerate(clips)}
+    small = "400KB"  # a shard or two per clip
+    pack(clips, tmp_path / "one", validate=False, with_bodies=True, shard_size=small)
+    fast = pack(clips, tmp_path / "two", validate=False, with_bodies=True, shard_size=small, known=known,
+                workers=2)
+
     def files(db: Path) -> dict[str, bytes]:
         return {name: data for name, (data, _) in snapshot(db).items()}
 
-    assert files(tmp_path / "dbTrue") == files(tmp_path / "dbFalse")
+    assert len(fast.shards) >= 3 and files(tmp_path / "two") == files(tmp_path / "one")
+    # Killed before its manifest: the shards on disk are kept (their metadata read back from them).
+    (tmp_path / "two" / "manifest.json").unlink()
+    again = pack(clips, tmp_path / "two", validate=False, with_bodies=True, shard_size=small, known=known)
+    assert again.written == () and files(tmp_path / "two") == files(tmp_path / "one")
+
+
+def test_inputs_the_caller_knows_are_taken_as_it_says_not_hashed_again(tmp_path):
+    clip = synthetic_npz(tmp_path / "c0.npz", 150, 0)
+    vouched = "0" * 64  # not the file's sha256: what the manifest records shows where it came from
+    result = pack([clip], tmp_path / "db", validate=False, known={clip: KnownInput(vouched, 150)})
+    assert [c.npz_sha256 for c in result.clips] == [vouched] and result.num_frames == 150
 
 
 def test_sampled_windows_match_the_clips_and_full_clip_fk(real_db):

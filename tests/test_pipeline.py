@@ -15,6 +15,7 @@ import pyarrow.parquet as pq
 from typer.testing import CliRunner
 
 from cli.app import app
+from holodata.pipeline import ClipOutcome, RunSummary
 from tests.conftest import SHARED_DATA, requires_shared
 
 runner = CliRunner()
@@ -223,3 +224,17 @@ def test_demo_on_the_real_sample_data(tmp_path):
         assert why.split(":")[0] in ("reject", "invalid"), (clip, why)
     rows = pq.read_table(tmp_path / "run" / "catalog.parquet").to_pylist()
     assert len(rows) == 7 and all(r["source_sha256"] for r in rows)
+
+
+def test_the_summary_of_a_large_run_lists_only_the_clips_left_out(capsys):
+    from cli.pipeline_cmd import TABLE_ROWS, _print_summary
+
+    outcomes = [ClipOutcome(f"walk__{i:03d}", "Procedural", f"/in/{i:03d}.npz", stages_run=["score"])
+                for i in range(TABLE_ROWS + 70)]
+    outcomes[7].ok, outcomes[7].error = False, "/in/007.npz: cannot read"
+    not_packed = {"walk__007": "failed: /in/007.npz: cannot read", "walk__050": "reject: jerk 900 m/s^3"}
+    packed = [o.clip_id for o in outcomes if o.clip_id not in not_packed]
+    _print_summary(RunSummary(outcomes, packed, not_packed, Path("db"), Path("catalog.parquet")))
+    out = capsys.readouterr().out
+    assert f"2 of {TABLE_ROWS + 70} clips left out" in out and "walk__007" in out and "walk__050" in out
+    assert "walk__001" not in out  # a packed clip: in the catalog, not in a table of thousands of rows

@@ -29,7 +29,7 @@ runner = CliRunner()
 REPO = Path(__file__).resolve().parents[1]
 
 
-def corpus(tmp_path: Path, walks: int = 2, executor: str | None = None) -> Path:
+def corpus(tmp_path: Path, walks: int = 2, executor: str | None = None, shard_size: str | None = None) -> Path:
     """A pipeline TOML over `walks` short generated walks (different cadences) and one bad file."""
     for i in range(walks):
         write_demo_amass(tmp_path / "in" / f"walk{i}.npz", seconds=1.0 + 0.2 * i, stand_seconds=0.3,
@@ -37,6 +37,7 @@ def corpus(tmp_path: Path, walks: int = 2, executor: str | None = None) -> Path:
     (tmp_path / "in" / "bad.csv").write_text("not a motion\n")
     toml = tmp_path / "corpus.toml"
     line = f'executor = "{executor}"\n' if executor else ""
+    line += f'shard_size = "{shard_size}"\n' if shard_size else ""
     toml.write_text(f'out = "run"\n{line}[[sources]]\nname = "walk"\npaths = ["{tmp_path / "in"}"]\n')
     return toml
 
@@ -55,7 +56,7 @@ def holo_run(toml: Path, *extra) -> dict:
 
 
 def test_the_ray_executor_gives_the_local_runs_database_catalog_and_artifacts(tmp_path):
-    toml = corpus(tmp_path)
+    toml = corpus(tmp_path, shard_size="100KB")  # a shard per clip: Ray tasks write them, the local run in turn
     local = holo_run(toml)
     assert local["code"] == 1  # the bad file
     reference = run_state(tmp_path / "run")
@@ -66,7 +67,7 @@ def test_the_ray_executor_gives_the_local_runs_database_catalog_and_artifacts(tm
     assert got["summary"]["packed"] == local["summary"]["packed"] and len(got["summary"]["packed"]) == 2
     assert [c["ok"] for c in got["summary"]["clips"]] == [c["ok"] for c in local["summary"]["clips"]]
     state = run_state(tmp_path / "run")
-    assert state.keys() == reference.keys() and "catalog.parquet" in state
+    assert state.keys() == reference.keys() and "catalog.parquet" in state and "db/shards/holomotion_001.h5" in state
     assert state == reference
 
 

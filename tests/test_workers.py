@@ -7,12 +7,13 @@ import subprocess
 import sys
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import pytest
 
 from holodata.core.errors import one_line_warning
-from holodata.core.workers import InProcess, SpawnPool, run_jobs
+from holodata.core.workers import IN_FLIGHT_PER_WORKER, InProcess, SpawnPool, run_jobs
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -85,6 +86,35 @@ def test_an_executor_can_stand_in_for_the_worker_count(executor):
     done = run_jobs(math.sqrt, [4.0, -1.0, 9.0], executor, on_done=lambda i, r, e: seen.append(i))
     assert done == [(2.0, None), (None, "ValueError: math domain error"), (3.0, None)]
     assert sorted(seen) == [0, 1, 2]
+
+
+class Watched(Sequence):
+    """Items that count how many have been taken (the pool takes them lazily, as it submits them)."""
+
+    def __init__(self, n: int):
+        self.n, self.taken = n, 0
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, i: int) -> float:
+        if not 0 <= i < self.n:
+            raise IndexError(i)
+        self.taken = max(self.taken, i + 1)
+        return float(i)
+
+
+def test_the_pool_submits_items_as_earlier_ones_finish_a_few_per_worker_in_flight():
+    # What the parent holds for a batch stays at the window, not at every clip of a corpus.
+    items, in_flight, finished = Watched(60), [], []
+
+    def done(i, outcome) -> None:
+        finished.append(i)
+        in_flight.append(items.taken - len(finished) + 1)  # this one counted until it is reported
+
+    SpawnPool(2).map(math.sqrt, items, done)
+    assert sorted(finished) == list(range(60)) and items.taken == 60
+    assert max(in_flight) <= IN_FLIGHT_PER_WORKER * 2, in_flight
 
 
 def test_no_items_start_no_workers():

@@ -19,24 +19,23 @@ One Ray task per item, running the same `fn` the local pool runs (so the same st
 
 from __future__ import annotations
 
-import itertools
+import contextlib
 import secrets
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from holodata.core.errors import HoloError, error_line
 from holodata.core.files import write_text_atomic
-from holodata.core.workers import Outcome, R, T, _call, per_process
+from holodata.core.workers import IN_FLIGHT_PER_WORKER, Outcome, R, T, _call, per_process, top_up
 
 INSTALL_HINT = "the ray executor needs Ray: pip install 'holo[ray]'"
 # How long the driver waits for completions before looking again (s); Ctrl-C is seen at least this often.
 _POLL_S = 0.2
-# Tasks in flight per cluster CPU: enough that no CPU waits for the driver's next submission between two polls
-# (a clip takes 0.1 s and more), few enough that a corpus of millions of clips is never all submitted at once
-# (each task held by the driver and the scheduler, and every poll looking at every one in flight).
-IN_FLIGHT_PER_CPU = 4
+# Tasks in flight per cluster CPU, as per local worker; and at least this many, so that no CPU waits for the
+# driver's next submission between two polls (each task in flight is held by the driver and the scheduler, and
+# every poll looks at every one).
 MIN_IN_FLIGHT = 16
 
 
@@ -75,12 +74,22 @@ class RayPool:
     max_in_flight: int | None = None
 
     def in_flight_limit(self, ray) -> int:
-        """Tasks submitted and not yet collected, at most: `max_in_flight`, else `IN_FLIGHT_PER_CPU` per CPU the
+        """Tasks submitted and not yet collected, at most: `max_in_flight`, else `IN_FLIGHT_PER_WORKER` per CPU the
         cluster has now (it may grow or shrink), at least `MIN_IN_FLIGHT`."""
         if self.max_in_flight is not None:
             return max(1, self.max_in_flight)
         cpus = ray.cluster_resources().get("CPU", self.num_cpus)
-        return max(MIN_IN_FLIGHT, int(IN_FLIGHT_PER_CPU * cpus))
+        return max(MIN_IN_FLIGHT, int(IN_FLIGHT_PER_WORKER * cpus))
+
+    @contextlib.contextmanager
+    def session(self) -> Iterator[None]:
+        """Connected to Ray throughout (a local instance started once, not once per `map`)."""
+        started = connect(self.address, self.num_cpus)
+        try:
+            yield
+        finally:
+            if started:
+                require_ray().shutdown()
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], done: Callable[[int, Outcome], None]) -> None:
         if not items:
@@ -95,13 +104,11 @@ class RayPool:
             todo = iter(enumerate(items))
             index: dict = {}  # in flight: ref → item index
 
-            def top_up() -> None:
-                room = self.in_flight_limit(ray) - len(index)
-                for i, item in itertools.islice(todo, max(0, room)):
-                    index[task.remote(fn_ref, self.initializer, item)] = i
+            def submit(item):
+                return task.remote(fn_ref, self.initializer, item)
 
             try:
-                top_up()
+                top_up(todo, index, self.in_flight_limit(ray), submit)
                 while index:
                     ready, _ = ray.wait(list(index), num_returns=len(index), timeout=_POLL_S)
                     for ref in ready:
@@ -111,7 +118,7 @@ class RayPool:
                         except Exception as e:  # retries used up (worker or node lost): this item only
                             outcome = None, error_line(e)
                         done(i, outcome)
-                    top_up()
+                    top_up(todo, index, self.in_flight_limit(ray), submit)
             except BaseException:
                 for ref in index:
                     ray.cancel(ref, force=True)

@@ -10,6 +10,8 @@ start method, worker set-up, the parent-death guard, failure capture and progres
   retargeting) indefinitely.
 - Workers ignore SIGINT: Ctrl-C interrupts the parent only, which stops the workers and reports once.
 - A failing item becomes its one-line error and never stops the others.
+- Items are submitted as earlier ones finish, a few per worker in flight (`top_up`): what the parent holds
+  for a batch (a future per item, 1.6 kB each) does not grow with a corpus of millions of clips.
 - Per-process state (models, solvers, loaded policies) is built lazily through `per_process`: once in each
   process, on its first item, never in the parent on the workers' behalf.
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import itertools
 import multiprocessing
 import os
 import pickle
@@ -29,8 +32,8 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Protocol, TypeVar
 
@@ -45,6 +48,9 @@ Outcome = tuple[R | None, str | None]
 _PR_SET_PDEATHSIG = 1
 # How often the fallback watchdog looks at the parent (s).
 _WATCH_INTERVAL_S = 0.5
+# Items in flight per worker: enough that no worker waits for the parent's next submission (an item takes
+# 0.1 s and more), few enough that a corpus is never all submitted at once.
+IN_FLIGHT_PER_WORKER = 4
 
 
 def _watch_parent(parent_pid: int) -> None:
@@ -88,6 +94,13 @@ def _call(fn: Callable[[T], R], item: T) -> tuple[R | None, str | None]:
         return fn(item), None
     except Exception as e:  # one bad item must not stop the batch
         return None, error_line(e)
+
+
+def top_up(todo: Iterator[tuple[int, T]], in_flight: dict, limit: int, submit: Callable[[T], object]) -> None:
+    """Submit items of `todo` ((index, item) pairs) until `limit` are in flight; `in_flight` maps each
+    submitted item's handle (what `submit` returns) to its index."""
+    for i, item in itertools.islice(todo, max(0, limit - len(in_flight))):
+        in_flight[submit(item)] = i
 
 
 def per_process(maxsize: int = 4) -> Callable[[Callable[..., R]], Callable[..., R]]:
@@ -137,14 +150,19 @@ class SpawnPool:
         pool = ProcessPoolExecutor(min(self.workers, len(items)), mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_init_worker,
                                    initargs=(os.getpid(), _picklable(warnings.formatwarning), self.initializer))
+        todo, futures = iter(enumerate(items)), {}
+        limit = IN_FLIGHT_PER_WORKER * self.workers
         try:
-            futures = {pool.submit(_call, fn, item): i for i, item in enumerate(items)}
-            for fut in as_completed(futures):
-                try:
-                    outcome = fut.result()
-                except Exception as e:  # the worker itself died (e.g. killed for memory): the pool is broken
-                    outcome = None, error_line(e)
-                done(futures[fut], outcome)
+            top_up(todo, futures, limit, functools.partial(pool.submit, _call, fn))
+            while futures:
+                finished, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    try:
+                        outcome = fut.result()
+                    except Exception as e:  # the worker itself died (e.g. killed for memory): the pool is broken
+                        outcome = None, error_line(e)
+                    done(futures.pop(fut), outcome)
+                top_up(todo, futures, limit, functools.partial(pool.submit, _call, fn))
         except BaseException:
             # Interrupted (Ctrl-C) or failed in this process: stop now rather than finish every queued item.
             _stop(pool)

@@ -9,6 +9,8 @@ Interrupting a pack never damages the database that was there before, and rerunn
   until the new `manifest.json` replaces it, atomically and last; files no manifest lists are then removed;
 * a shard is built in memory and written in one plain write, so a disk that fills is a clean error naming
   it (HDF5 writing to a file cannot recover from a failed write: releasing its handles then crashes);
+* shards are independent files, so they are written by `workers` (processes or Ray tasks) in parallel: at
+  corpus scale the pack reads and compresses terabytes, which one process would take days over;
 * the output is a function of the inputs and options only (sorted clips, no timestamps, deterministic HDF5
   bytes), so a rerun over a complete database writes nothing and an interrupted-then-resumed pack ends with
   the same bytes as an uninterrupted one.
@@ -21,11 +23,12 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import hashlib
 import json
 import os
 import re
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +40,7 @@ from holodata.core.errors import HoloError, write_error
 from holodata.core.files import atomic_write, make_dir, sha256_file, write_text_atomic
 from holodata.core.npzio import load_npz, read_json_array
 from holodata.core.robot import RobotSpec, g1
+from holodata.core.workers import Executor, run_jobs
 from holodata.formats.holonpz import read_holomotion_npz
 from holodata.formats.motion import ANG_VEL_KEY, DEFAULT_ANG_VEL, checked_ang_vel
 from holodata.pack.integrity import SIDECAR, corruption_error, shard_problems
@@ -105,6 +109,15 @@ class PackResult:
 
 
 @dataclass(frozen=True)
+class KnownInput:
+    """What a caller already knows of an input it has read through `read_holomotion_npz` (holo run's validate
+    stage has): its sha256 and frame count, so that pack neither hashes it nor reads it for a schema check."""
+
+    sha256: str
+    frames: int
+
+
+@dataclass(frozen=True)
 class _Input:
     path: Path
     motion_key: str
@@ -144,7 +157,8 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
          shard_size: int | str = DEFAULT_SHARD_BYTES, compression: str = "lzf", with_bodies: bool = False,
          append: bool = False, validate: bool = True, source: str | None = None,
          spec: RobotSpec | None = None, progress: Progress | None = None,
-         ang_vel: str = DEFAULT_ANG_VEL, checked: bool = False) -> PackResult:
+         ang_vel: str = DEFAULT_ANG_VEL, known: Mapping[str | os.PathLike, KnownInput] | None = None,
+         workers: int | Executor = 1) -> PackResult:
     """Pack HoloMotion NPZ clips into the database folder `out_dir` (created if needed).
 
     Without `append` the database ends up holding exactly the accepted inputs; with it, the inputs not yet
@@ -154,9 +168,9 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     called as clips are checked ("check") and written ("write"). Shard size counts the uncompressed bytes
     of the stored arrays, as HoloMotion's packer does. With bodies, the stored angular velocities follow
     convention `ang_vel` (a clip whose metadata names another, or none, gets them derived again from its
-    body quaternions). `checked` (without `validate`): the caller has read every input through
-    `read_holomotion_npz` already (holo run's validate stage has), so none is read a second time to check its
-    schema, which costs a whole read of each clip on the one process that packs.
+    body quaternions). `known` (without `validate`): inputs the caller has read and hashed already, taken
+    as it says (a whole read and a hash of each clip less on the process that packs). `workers`: a count of
+    processes, or an executor (`holodata.core.workers`), that write the shards in parallel.
     """
     if compression not in COMPRESSIONS:
         raise HoloError(None, f"compression must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
@@ -170,12 +184,14 @@ def pack(npz_paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike,
     make_dir(db)
     with _lock(db):
         return _pack_locked([Path(p) for p in npz_paths], db, shard_bytes, compression, with_bodies, append,
-                            validate, source, spec, progress or (lambda *a: None), ang_vel, checked)
+                            validate, source, spec, progress or (lambda *a: None), ang_vel,
+                            {Path(p): k for p, k in (known or {}).items()}, workers)
 
 
 def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str, with_bodies: bool,
                  append: bool, validate: bool, source: str | None, spec: RobotSpec | None,
-                 progress: Progress, ang_vel: str, checked: bool) -> PackResult:
+                 progress: Progress, ang_vel: str, given: dict[Path, KnownInput],
+                 workers: int | Executor) -> PackResult:
     params = {"format": PACK_FORMAT, "compression": compression, "chunks_t": CHUNK_FRAMES,
               "with_bodies": with_bodies}
     if with_bodies:
@@ -191,7 +207,7 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
         old_holo = old_holo if old_holo and old_holo["params"] == params else None
 
     rejected: dict[str, Rejected] = {}
-    inputs = _hash_inputs(paths, rejected, progress)
+    inputs = _hash_inputs(paths, rejected, progress, given)
     # motion key → (npz sha256, source) of every input the manifest accounts for, packed or rejected
     known = {k: (s, src) for k, s, src in (old_holo or {}).get("inputs", [])}
     old_clips = old["clips"] if old_holo else {}
@@ -221,7 +237,7 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
     # Only now: loading the robot model (a second or so) is not what a database already up to date should cost.
     spec = spec or g1()
     lengths = _checked_lengths(inputs, old_clips, old_rejects, trusted, validate, spec, rejected, record_rejects,
-                               progress, checked)
+                               progress, {} if validate else given)
 
     new_keys = sorted(k for k in lengths if k not in kept)
     if not new_keys and not kept:
@@ -239,11 +255,11 @@ def _pack_locked(paths: list[Path], db: Path, shard_bytes: int, compression: str
     signatures = [_signature(params, source, g) for g in groups]
     names = _shard_names([existing.get(sig) for sig in signatures], old)
     written, new_shards = _write_shards(shard_dir, groups, signatures, names, existing, old, params, spec, source,
-                                        progress)
+                                        progress, workers)
 
     validated = validate and (not kept or bool((old_holo or {}).get("validated")))
     manifest = _manifest(old if append else None, new_shards, params, shard_bytes, spec, record,
-                         record_rejects, {k: inputs[k] for k in new_keys}, source, validated)
+                         record_rejects, {k: inputs[k] for k in new_keys}, validated)
     _write_manifest(db, manifest)
     _remove_unlisted(db, manifest)
     return _result(db, manifest, rejected, written=tuple(written), up_to_date=False)
@@ -268,14 +284,17 @@ def _check_appendable(db: Path, old_holo: dict | None, params: dict, damaged: li
 
 def _checked_lengths(inputs: dict[str, _Input], old_clips: dict, old_rejects: dict, trusted: bool, validate: bool,
                      spec: RobotSpec, rejected: dict[str, Rejected], record_rejects: dict,
-                     progress: Progress, checked: bool = False) -> dict[str, int]:
+                     progress: Progress, known: dict[Path, KnownInput]) -> dict[str, int]:
     """Frames per accepted clip. A clip packed (`trusted`) or rejected before with the same bytes keeps that
-    verdict; the others are checked now, and their rejections are added to `rejected` and `record_rejects`."""
+    verdict, one in `known` is taken as its caller says; the others are checked now, and their rejections are
+    added to `rejected` and `record_rejects`."""
     lengths: dict[str, int] = {}
     todo = []
     for key, inp in inputs.items():
         if key in old_clips and old_clips[key].get("npz_sha256") == inp.sha256 and trusted:
             lengths[key] = int(old_clips[key]["length"])
+        elif inp.path in known:
+            lengths[key] = known[inp.path].frames
         elif key in old_rejects and old_rejects[key]["sha256"] == inp.sha256 \
                 and old_rejects[key].get("validated") == validate:
             rejected[str(inp.path)] = Rejected(str(inp.path), old_rejects[key]["reason"])
@@ -287,7 +306,7 @@ def _checked_lengths(inputs: dict[str, _Input], old_clips: dict, old_rejects: di
 
         validator = Validator(spec)
     for n, inp in enumerate(todo):
-        reason = None if checked and validator is None else _check(inp.path, validator, spec)
+        reason = _check(inp.path, validator, spec)
         if reason is None:
             lengths[inp.motion_key] = _num_frames(inp.path)
             record_rejects.pop(inp.motion_key, None)
@@ -314,31 +333,57 @@ def _shard_names(names: list[str | None], old: dict | None) -> list[str]:
     return out
 
 
+@dataclass(frozen=True)
+class _Shard:
+    """A shard file as the manifest records it; `metadata`: its clips' stored metadata JSON, in clip order."""
+
+    size: int
+    sha256: str
+    metadata: tuple[str, ...]
+
+
+_Written = tuple[dict, list[_Entry], tuple[str, ...]]  # a shard's manifest entry, its clips, their metadata JSON
+
+
 def _write_shards(shard_dir: Path, groups: list[list[_Entry]], signatures: list[str], names: list[str],
                   existing: dict[str, str], old: dict | None, params: dict, spec: RobotSpec, source: str | None,
-                  progress: Progress) -> tuple[list[str], list[tuple[dict, list[_Entry]]]]:
-    """Write each group's shard unless it is on disk already; (shard files written, (manifest entry, group)
-    per group). A kept shard's sha256 is the old manifest's when its size and signature are unchanged."""
+                  progress: Progress, workers: int | Executor) -> tuple[list[str], list[_Written]]:
+    """Write each group's shard unless it is on disk already, the writes spread over `workers`; (shard files
+    written, (manifest entry, group, clips' metadata JSON) per group)."""
     old_sha = {Path(s["file"]).name: s for s in (old or {}).get("hdf5_shards", []) if "sha256" in s}
-    written = []
-    total = sum(len(g) for g in groups)
-    done = 0
-    new_shards = []
-    for group, sig, name in zip(groups, signatures, names, strict=True):
-        path = shard_dir / name
-        if existing.get(sig) != name:
-            _write_shard(path, group, sig, params, spec, source)
-            written.append(f"{SHARD_DIR}/{name}")
-        done += len(group)
+    todo = [i for i, (sig, name) in enumerate(zip(signatures, names, strict=True)) if existing.get(sig) != name]
+    total, done = sum(len(groups[i]) for i in todo), 0
+
+    def written_one(n: int, shard: _Shard | None, error: str | None) -> None:
+        nonlocal done
+        done += len(groups[todo[n]])
         progress("write", done, total)
-        size = path.stat().st_size
-        prev = old_sha.get(name)
-        digest = prev["sha256"] if prev and name not in written and prev.get("size_bytes") == size \
-            and prev.get("holo_signature") == sig else sha256_file(path)
+
+    write = functools.partial(_write_shard, params=params, spec=spec, source=source)
+    results = run_jobs(write, [(shard_dir / names[i], groups[i], signatures[i]) for i in todo], workers,
+                       on_done=written_one)
+    shards: dict[int, _Shard] = {}
+    for i, (shard, error) in zip(todo, results, strict=True):
+        if error is not None:
+            raise HoloError(None, error)  # already "path: problem"
+        shards[i] = shard
+    new_shards = []
+    for i, (group, sig, name) in enumerate(zip(groups, signatures, names, strict=True)):
+        shard = shards.get(i) or _kept_shard(shard_dir / name, sig, old_sha.get(name))
         new_shards.append(({"file": f"{SHARD_DIR}/{name}", "num_clips": len(group),
-                            "num_frames": sum(e.length for e in group), "size_bytes": size, "sha256": digest,
-                            "holo_signature": sig}, group))
-    return written, new_shards
+                            "num_frames": sum(e.length for e in group), "size_bytes": shard.size,
+                            "sha256": shard.sha256, "holo_signature": sig}, group, shard.metadata))
+    return [f"{SHARD_DIR}/{names[i]}" for i in todo], new_shards
+
+
+def _kept_shard(path: Path, signature: str, recorded: dict | None) -> _Shard:
+    """A shard on disk that this pack would write again byte for byte: its metadata read from it, its sha256
+    the manifest's record where size and signature match, else hashed."""
+    size = path.stat().st_size
+    same = recorded is not None and recorded.get("size_bytes") == size and recorded.get("holo_signature") == signature
+    with open_shard(path) as h:
+        metadata = tuple(m.decode() if isinstance(m, bytes) else m for m in h["clips/metadata_json"][()])
+    return _Shard(size, recorded["sha256"] if same else sha256_file(path), metadata)
 
 
 def _write_manifest(db: Path, manifest: dict) -> None:
@@ -350,7 +395,8 @@ def _write_manifest(db: Path, manifest: dict) -> None:
         _readable(path)
 
 
-def _hash_inputs(paths: list[Path], rejected: dict[str, Rejected], progress: Progress) -> dict[str, _Input]:
+def _hash_inputs(paths: list[Path], rejected: dict[str, Rejected], progress: Progress,
+                 known: dict[Path, KnownInput]) -> dict[str, _Input]:
     """Inputs by motion key (the file stem, as in HoloMotion); unreadable files and key clashes rejected."""
     inputs: dict[str, _Input] = {}
     for n, p in enumerate(paths):
@@ -360,7 +406,7 @@ def _hash_inputs(paths: list[Path], rejected: dict[str, Rejected], progress: Pro
             rejected[str(p)] = Rejected(str(p), f"motion key {p.stem!r} is also the name of "
                                         f"{inputs[p.stem].path}; clip names must be unique")
         else:
-            inputs[p.stem] = _Input(p, p.stem, sha256_file(p))
+            inputs[p.stem] = _Input(p, p.stem, known[p].sha256 if p in known else sha256_file(p))
         progress("hash", n + 1, len(paths))
     return inputs
 
@@ -375,12 +421,6 @@ def _check(path: Path, validator, spec: RobotSpec) -> str | None:
     except HoloError as e:
         return e.problem
     return None
-
-
-def _npz_metadata(path: Path, source: str | None, params: dict) -> dict:
-    """A clip's metadata as the database stores it (only that member of the NPZ is read)."""
-    with np.load(path, allow_pickle=False) as z:
-        return _stored_metadata(read_json_array(path, z["metadata"]), source, params)
 
 
 def _stored_metadata(meta: dict, source: str | None, params: dict) -> dict:
@@ -445,8 +485,9 @@ def _existing_signatures(shard_dir: Path, skip: set[str]) -> dict[str, str]:
     return out
 
 
-def _write_shard(path: Path, group: list[_Entry], signature: str, params: dict, spec: RobotSpec,
-                 source: str | None) -> None:
+def _write_shard(job: tuple[Path, list[_Entry], str], params: dict, spec: RobotSpec, source: str | None) -> _Shard:
+    """Write one shard (`job`: its path, clips and signature), wherever a worker runs it."""
+    path, group, signature = job
     names = array_names(params["with_bodies"])
     comp = params["compression"]
     total = sum(e.length for e in group)
@@ -493,15 +534,15 @@ def _write_shard(path: Path, group: list[_Entry], signature: str, params: dict, 
             image = f.id.get_file_image()
         tmp.write_bytes(image)
         _readable(tmp)
+    return _Shard(len(image), hashlib.sha256(image).hexdigest(), tuple(metas))
 
 
-def _manifest(base: dict | None, new_shards: list[tuple[dict, list[_Entry]]], params: dict, shard_bytes: int,
-              spec: RobotSpec, record: dict, rejects: dict, new_inputs: dict[str, _Input],
-              source: str | None, validated: bool) -> dict:
+def _manifest(base: dict | None, new_shards: list[_Written], params: dict, shard_bytes: int, spec: RobotSpec,
+              record: dict, rejects: dict, new_inputs: dict[str, _Input], validated: bool) -> dict:
     """HoloMotion's manifest fields (`hdf5_shards`, `clips`, `motion_keys`, ...) plus holo's under "holo"."""
     shards = list(base["hdf5_shards"]) if base else []
     clips = dict(base["clips"]) if base else {}
-    for shard_entry, group in new_shards:
+    for shard_entry, group, metadata in new_shards:
         index = len(shards)
         shards.append(shard_entry)
         cursor = 0
@@ -510,7 +551,7 @@ def _manifest(base: dict | None, new_shards: list[tuple[dict, list[_Entry]]], pa
                 "motion_key": e.motion_key, "motion_key_id": e.motion_key_id, "shard": index,
                 "clip_idx": clip_idx, "start": cursor, "length": e.length,
                 "available_arrays": list(array_names(params["with_bodies"])),
-                "metadata": _npz_metadata(e.path, source, params),
+                "metadata": json.loads(metadata[clip_idx]),
                 "npz_sha256": new_inputs[e.motion_key].sha256,
             }
             cursor += e.length
