@@ -141,6 +141,17 @@ def test_inputs_the_caller_knows_are_taken_as_it_says_not_hashed_again(tmp_path)
     assert [c.npz_sha256 for c in result.clips] == [vouched] and result.num_frames == 150
 
 
+def test_the_manifest_carries_the_loaders_metadata_and_the_shard_the_whole(tmp_path):
+    report = {"mean_err_mm": 21.4, "per_body_mean_err_mm": {"pelvis": 7.6}}  # what a retargeted clip carries
+    clip = synthetic_npz(tmp_path / "c0.npz", 150, 0, extra_meta={"retarget": report, "source_file": "c0.bvh"})
+    pack([clip], tmp_path / "db", validate=False, source="CMU")
+    entry = read_manifest(tmp_path / "db")["clips"]["c0"]["metadata"]
+    assert entry == {"motion_key": "c0", "motion_fps": 50.0, "num_frames": 150, "source_dataset": "CMU"}
+    with MotionDB(tmp_path / "db") as db:
+        assert db.clip(0).metadata["retarget"] == report and db.clip(0).metadata["source_file"] == "c0.bvh"
+        assert db.clips[0].source == "CMU"
+
+
 def test_sampled_windows_match_the_clips_and_full_clip_fk(real_db):
     with MotionDB(real_db) as db:
         w = db.sample_windows(6, 300, np.random.default_rng(0))

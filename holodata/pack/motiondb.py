@@ -44,6 +44,12 @@ BODY_ARRAYS = ("ref_dof_vel", "ref_global_translation", "ref_global_rotation_qua
 SOURCE_KEY = "source_dataset"
 LICENCE_KEY = "licence"
 UNKNOWN_SOURCE = "unknown"
+# What the manifest carries of each clip's metadata: HoloMotion's NPZ keys (what its loader reads) and holo's
+# source, licence and angular-velocity convention. The whole metadata (provenance, the retarget report: 4 kB a
+# clip) is in each shard's `clips/metadata_json`, where `MotionDB.clip` reads it, so that neither the manifest of
+# a corpus of millions of clips nor every process that opens it holds every clip's reports.
+MANIFEST_METADATA_KEYS = ("motion_key", "raw_motion_key", "motion_fps", "num_frames", "wallclock_len", "num_dofs",
+                          "num_bodies", "clip_length", "valid_prefix_len", SOURCE_KEY, LICENCE_KEY, ANG_VEL_KEY)
 DEFAULT_CACHE_BYTES = 32 << 20
 DEFAULT_MAX_OPEN_SHARDS = 16
 
@@ -284,7 +290,19 @@ class MotionDB:
         return RobotMotion(fps=c.fps, root_pos_w=f64(a["ref_root_pos"]),
                            root_quat_w=rot.xyzw_to_wxyz(f64(a["ref_root_rot"])),
                            dof_pos=f64(a["ref_dof_pos"]),
-                           metadata=dict(c.metadata), bodies=bodies)
+                           metadata=self.clip_metadata(c.index), bodies=bodies)
+
+    def clip_metadata(self, clip: int | str) -> dict:
+        """A clip's whole metadata: its shard's `clips/metadata_json` entry over what the manifest carries (a
+        database holo packed keeps only `MANIFEST_METADATA_KEYS` there)."""
+        c = self.clip_info(clip)
+        self._shard(c.shard)
+        h = self._handles[c.shard][0]
+        try:
+            stored = json.loads(h["clips/metadata_json"][c.clip_idx])
+        except (KeyError, IndexError, ValueError):  # a shard that does not store it: the manifest's is all there is
+            stored = {}
+        return {**c.metadata, **(stored if isinstance(stored, dict) else {})}
 
     # --- windows for training ---------------------------------------------------------------------------
     def window_probabilities(self, length: int, source_weights: Mapping[str, float] | None = None,

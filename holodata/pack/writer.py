@@ -48,6 +48,7 @@ from holodata.pack.motiondb import (
     BODY_ARRAYS,
     CHUNK_FRAMES,
     MANIFEST,
+    MANIFEST_METADATA_KEYS,
     MANIFEST_VERSION,
     ROOT_ARRAYS,
     SHARD_DIR,
@@ -335,21 +336,22 @@ def _shard_names(names: list[str | None], old: dict | None) -> list[str]:
 
 @dataclass(frozen=True)
 class _Shard:
-    """A shard file as the manifest records it; `metadata`: its clips' stored metadata JSON, in clip order."""
+    """A shard file as the manifest records it; `metadata`: what the manifest carries of its clips' metadata
+    (`MANIFEST_METADATA_KEYS`), in clip order."""
 
     size: int
     sha256: str
-    metadata: tuple[str, ...]
+    metadata: tuple[dict, ...]
 
 
-_Written = tuple[dict, list[_Entry], tuple[str, ...]]  # a shard's manifest entry, its clips, their metadata JSON
+_Written = tuple[dict, list[_Entry], tuple[dict, ...]]  # a shard's manifest entry, its clips, their metadata
 
 
 def _write_shards(shard_dir: Path, groups: list[list[_Entry]], signatures: list[str], names: list[str],
                   existing: dict[str, str], old: dict | None, params: dict, spec: RobotSpec, source: str | None,
                   progress: Progress, workers: int | Executor) -> tuple[list[str], list[_Written]]:
     """Write each group's shard unless it is on disk already, the writes spread over `workers`; (shard files
-    written, (manifest entry, group, clips' metadata JSON) per group)."""
+    written, (manifest entry, group, clips' manifest metadata) per group)."""
     old_sha = {Path(s["file"]).name: s for s in (old or {}).get("hdf5_shards", []) if "sha256" in s}
     todo = [i for i, (sig, name) in enumerate(zip(signatures, names, strict=True)) if existing.get(sig) != name]
     total, done = sum(len(groups[i]) for i in todo), 0
@@ -382,7 +384,7 @@ def _kept_shard(path: Path, signature: str, recorded: dict | None) -> _Shard:
     size = path.stat().st_size
     same = recorded is not None and recorded.get("size_bytes") == size and recorded.get("holo_signature") == signature
     with open_shard(path) as h:
-        metadata = tuple(m.decode() if isinstance(m, bytes) else m for m in h["clips/metadata_json"][()])
+        metadata = tuple(_manifest_metadata(json.loads(m)) for m in h["clips/metadata_json"][()])
     return _Shard(size, recorded["sha256"] if same else sha256_file(path), metadata)
 
 
@@ -421,6 +423,11 @@ def _check(path: Path, validator, spec: RobotSpec) -> str | None:
     except HoloError as e:
         return e.problem
     return None
+
+
+def _manifest_metadata(meta: dict) -> dict:
+    """What the manifest carries of a clip's stored metadata (the rest is in its shard)."""
+    return {k: meta[k] for k in MANIFEST_METADATA_KEYS if k in meta}
 
 
 def _stored_metadata(meta: dict, source: str | None, params: dict) -> dict:
@@ -534,7 +541,8 @@ def _write_shard(job: tuple[Path, list[_Entry], str], params: dict, spec: RobotS
             image = f.id.get_file_image()
         tmp.write_bytes(image)
         _readable(tmp)
-    return _Shard(len(image), hashlib.sha256(image).hexdigest(), tuple(metas))
+    kept = tuple(_manifest_metadata(json.loads(m)) for m in metas)
+    return _Shard(len(image), hashlib.sha256(image).hexdigest(), kept)
 
 
 def _manifest(base: dict | None, new_shards: list[_Written], params: dict, shard_bytes: int, spec: RobotSpec,
@@ -551,7 +559,7 @@ def _manifest(base: dict | None, new_shards: list[_Written], params: dict, shard
                 "motion_key": e.motion_key, "motion_key_id": e.motion_key_id, "shard": index,
                 "clip_idx": clip_idx, "start": cursor, "length": e.length,
                 "available_arrays": list(array_names(params["with_bodies"])),
-                "metadata": json.loads(metadata[clip_idx]),
+                "metadata": metadata[clip_idx],
                 "npz_sha256": new_inputs[e.motion_key].sha256,
             }
             cursor += e.length
