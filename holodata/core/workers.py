@@ -151,9 +151,9 @@ class SpawnPool:
                                    initializer=_init_worker,
                                    initargs=(os.getpid(), _picklable(warnings.formatwarning), self.initializer))
         todo, futures = iter(enumerate(items)), {}
-        limit = IN_FLIGHT_PER_WORKER * self.workers
+        limit, submit = IN_FLIGHT_PER_WORKER * self.workers, functools.partial(pool.submit, _call, fn)
         try:
-            top_up(todo, futures, limit, functools.partial(pool.submit, _call, fn))
+            top_up(todo, futures, limit, submit)
             while futures:
                 finished, _ = wait(futures, return_when=FIRST_COMPLETED)
                 for fut in finished:
@@ -162,7 +162,7 @@ class SpawnPool:
                     except Exception as e:  # the worker itself died (e.g. killed for memory): the pool is broken
                         outcome = None, error_line(e)
                     done(futures.pop(fut), outcome)
-                top_up(todo, futures, limit, functools.partial(pool.submit, _call, fn))
+                top_up(todo, futures, limit, submit)
         except BaseException:
             # Interrupted (Ctrl-C) or failed in this process: stop now rather than finish every queued item.
             _stop(pool)

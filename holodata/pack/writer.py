@@ -285,17 +285,17 @@ def _check_appendable(db: Path, old_holo: dict | None, params: dict, damaged: li
 
 def _checked_lengths(inputs: dict[str, _Input], old_clips: dict, old_rejects: dict, trusted: bool, validate: bool,
                      spec: RobotSpec, rejected: dict[str, Rejected], record_rejects: dict,
-                     progress: Progress, known: dict[Path, KnownInput]) -> dict[str, int]:
+                     progress: Progress, given: dict[Path, KnownInput]) -> dict[str, int]:
     """Frames per accepted clip. A clip packed (`trusted`) or rejected before with the same bytes keeps that
-    verdict, one in `known` is taken as its caller says; the others are checked now, and their rejections are
+    verdict, one in `given` is taken as its caller says; the others are checked now, and their rejections are
     added to `rejected` and `record_rejects`."""
     lengths: dict[str, int] = {}
     todo = []
     for key, inp in inputs.items():
         if key in old_clips and old_clips[key].get("npz_sha256") == inp.sha256 and trusted:
             lengths[key] = int(old_clips[key]["length"])
-        elif inp.path in known:
-            lengths[key] = known[inp.path].frames
+        elif inp.path in given:
+            lengths[key] = given[inp.path].frames
         elif key in old_rejects and old_rejects[key]["sha256"] == inp.sha256 \
                 and old_rejects[key].get("validated") == validate:
             rejected[str(inp.path)] = Rejected(str(inp.path), old_rejects[key]["reason"])
@@ -398,7 +398,7 @@ def _write_manifest(db: Path, manifest: dict) -> None:
 
 
 def _hash_inputs(paths: list[Path], rejected: dict[str, Rejected], progress: Progress,
-                 known: dict[Path, KnownInput]) -> dict[str, _Input]:
+                 given: dict[Path, KnownInput]) -> dict[str, _Input]:
     """Inputs by motion key (the file stem, as in HoloMotion); unreadable files and key clashes rejected."""
     inputs: dict[str, _Input] = {}
     for n, p in enumerate(paths):
@@ -408,7 +408,7 @@ def _hash_inputs(paths: list[Path], rejected: dict[str, Rejected], progress: Pro
             rejected[str(p)] = Rejected(str(p), f"motion key {p.stem!r} is also the name of "
                                         f"{inputs[p.stem].path}; clip names must be unique")
         else:
-            inputs[p.stem] = _Input(p, p.stem, known[p].sha256 if p in known else sha256_file(p))
+            inputs[p.stem] = _Input(p, p.stem, given[p].sha256 if p in given else sha256_file(p))
         progress("hash", n + 1, len(paths))
     return inputs
 
